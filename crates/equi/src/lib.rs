@@ -11,6 +11,7 @@
 //! The library knows nothing of grasping or simulation.
 
 pub mod basis;
+pub mod check;
 pub mod conv;
 pub mod error;
 pub mod field;
