@@ -1,0 +1,113 @@
+//! The reference networks: parameter counts, end-to-end equivariance, export, save/load.
+
+use equi::check::{exact_equivariance_error, rel_error};
+use equi::{ConvMode, FieldType, Group};
+use learner::{EquiNet, Q1Config, Q1Net, Q2Config, Q2Net};
+use tch::{Device, Kind, Tensor};
+
+fn small_q1() -> Q1Config {
+    Q1Config { fields: vec![2, 3, 4, 4], ..Q1Config::paper() }
+}
+fn small_q2() -> Q2Config {
+    Q2Config { fields: vec![2, 3, 3, 4], ..Q2Config::paper() }
+}
+
+#[test]
+fn paper_parameter_counts() {
+    let q1 = Q1Net::new(&Q1Config::paper(), Device::Cpu, ConvMode::Equivariant).unwrap();
+    assert_eq!(q1.num_params(), 6_048_738);
+    let q2 = Q2Net::new(&Q2Config::paper(), Device::Cpu, ConvMode::Equivariant).unwrap();
+    assert_eq!(q2.num_params(), 1_083_884);
+}
+
+#[test]
+fn q1_is_d4_equivariant_end_to_end() {
+    for cfg in [small_q1(), Q1Config::paper()] {
+        let q1 = Q1Net::new(&cfg, Device::Cpu, ConvMode::Equivariant).unwrap();
+        let d4 = Group::dihedral(4).unwrap();
+        let t = FieldType::trivial(&d4, 1).unwrap();
+        let x = Tensor::rand([2, 1, 32, 32], (Kind::Float, Device::Cpu)) * 0.1;
+        let err = tch::no_grad(|| exact_equivariance_error(&t, &t, &x, &|x| q1.forward(x)).unwrap());
+        assert!(err <= 1e-5, "q1 {:?}: {err:e}", cfg.fields);
+    }
+}
+
+#[test]
+fn q2_rotating_the_crop_by_90_degrees_shifts_the_angles_by_4() {
+    for cfg in [small_q2(), Q2Config::paper()] {
+        let q2 = Q2Net::new(&cfg, Device::Cpu, ConvMode::Equivariant).unwrap();
+        let x = Tensor::rand([3, 1, 32, 32], (Kind::Float, Device::Cpu)) * 0.1;
+        tch::no_grad(|| {
+            let y = q2.forward(&x).unwrap();
+            assert_eq!(y.size(), vec![3, 2, 8]);
+            for quarter in 1..4 {
+                let yr = q2.forward(&x.rot90(quarter, [2, 3])).unwrap();
+                let want = y.roll([4 * quarter], [2]);
+                let err = rel_error(&yr, &want);
+                assert!(err <= 1e-5, "q2 {:?} quarter {quarter}: {err:e}", cfg.fields);
+            }
+        });
+    }
+}
+
+#[test]
+fn exported_networks_match() {
+    let x = Tensor::rand([2, 1, 32, 32], (Kind::Float, Device::Cpu)) * 0.1;
+    let mut q1 = Q1Net::new(&small_q1(), Device::Cpu, ConvMode::Equivariant).unwrap();
+    let mut p1 = Q1Net::new(&small_q1(), Device::Cpu, ConvMode::Plain).unwrap();
+    q1.export_into(&mut p1).unwrap();
+    q1.set_training(false);
+    tch::no_grad(|| assert!(rel_error(&p1.forward(&x).unwrap(), &q1.forward(&x).unwrap()) <= 1e-5));
+    let q2 = Q2Net::new(&small_q2(), Device::Cpu, ConvMode::Equivariant).unwrap();
+    let mut p2 = Q2Net::new(&small_q2(), Device::Cpu, ConvMode::Plain).unwrap();
+    q2.export_into(&mut p2).unwrap();
+    tch::no_grad(|| assert!(rel_error(&p2.forward(&x).unwrap(), &q2.forward(&x).unwrap()) <= 1e-5));
+}
+
+#[test]
+fn save_load_round_trip_and_bad_files() {
+    let dir = std::env::temp_dir().join(format!("symgrasp-nets-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("q2.safetensors");
+    let x = Tensor::rand([2, 1, 32, 32], (Kind::Float, Device::Cpu));
+    let q2 = Q2Net::new(&small_q2(), Device::Cpu, ConvMode::Equivariant).unwrap();
+    q2.save(&path).unwrap();
+    let mut other = Q2Net::new(&small_q2(), Device::Cpu, ConvMode::Equivariant).unwrap();
+    tch::no_grad(|| assert!(rel_error(&other.forward(&x).unwrap(), &q2.forward(&x).unwrap()) > 1e-3));
+    other.load(&path).unwrap();
+    tch::no_grad(|| assert!(rel_error(&other.forward(&x).unwrap(), &q2.forward(&x).unwrap()) <= 1e-6));
+
+    // a network with other field types refuses the file, naming the layer
+    let mut wider = Q2Net::new(&Q2Config { fields: vec![2, 3, 3, 5], ..small_q2() }, Device::Cpu, ConvMode::Equivariant).unwrap();
+    let e = wider.load(&path).unwrap_err().to_string();
+    assert!(e.contains("network structure differs at layer"), "{e}");
+
+    // a truncated file is refused and the network keeps its weights
+    let bytes = std::fs::read(&path).unwrap();
+    let trunc = dir.join("trunc.safetensors");
+    std::fs::write(&trunc, &bytes[..bytes.len() / 2]).unwrap();
+    let before = tch::no_grad(|| other.forward(&x).unwrap());
+    let e = other.load(&trunc).unwrap_err().to_string();
+    assert!(e.contains("trunc.safetensors") && e.contains("not a valid safetensors"), "{e}");
+    tch::no_grad(|| assert!(rel_error(&other.forward(&x).unwrap(), &before) == 0.0));
+    // garbage and a missing file
+    std::fs::write(&trunc, b"not weights").unwrap();
+    assert!(other.load(&trunc).is_err());
+    assert!(other.load(&dir.join("absent.safetensors")).is_err());
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn bad_network_inputs_are_refused() {
+    let q1 = Q1Net::new(&small_q1(), Device::Cpu, ConvMode::Equivariant).unwrap();
+    let e = q1.forward(&Tensor::zeros([1, 2, 32, 32], (Kind::Float, Device::Cpu))).unwrap_err();
+    assert!(e.to_string().contains("(B, 1, H, W)"), "{e}");
+    let e = q1.forward(&Tensor::zeros([1, 1, 30, 32], (Kind::Float, Device::Cpu))).unwrap_err();
+    assert!(e.to_string().contains("divisible by 16"), "{e}");
+    let nan = Tensor::full([1, 1, 32, 32], f64::NAN, (Kind::Float, Device::Cpu));
+    assert!(q1.forward(&nan).unwrap_err().to_string().contains("NaN"));
+    let q2 = Q2Net::new(&small_q2(), Device::Cpu, ConvMode::Equivariant).unwrap();
+    let e = q2.forward(&Tensor::zeros([1, 1, 24, 24], (Kind::Float, Device::Cpu))).unwrap_err();
+    assert!(e.to_string().contains("crop must be 32×32"), "{e}");
+    assert!(Q1Net::new(&Q1Config { fields: vec![4], ..small_q1() }, Device::Cpu, ConvMode::Equivariant).is_err());
+}
