@@ -1,1 +1,70 @@
-fn main(){ let t = tch::Tensor::from_slice(&[1f32,2.]); println!("{}", f64::try_from(t.sum(tch::Kind::Float)).unwrap()); }
+//! `symgrasp`: the command-line front end. Libraries compute; this binary owns all I/O.
+
+mod bench_equi;
+mod equi_check;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "symgrasp", version, about = "Equivariant robot grasp learning (SymGrasp) on libtorch")]
+struct Cli {
+    /// libtorch intra-op threads (default: SYMGRASP_THREADS, else the number of cores)
+    #[arg(long, global = true)]
+    threads: Option<usize>,
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Equivariant-network library
+    Equi {
+        #[command(subcommand)]
+        cmd: EquiCmd,
+    },
+    /// Benchmarks (timings, not tests)
+    Bench {
+        #[command(subcommand)]
+        cmd: BenchCmd,
+    },
+}
+
+#[derive(Subcommand)]
+enum EquiCmd {
+    /// Check equivariance, basis sizes and the reference networks' parameter counts
+    Check {
+        /// print one JSON object instead of a table
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCmd {
+    /// Time representative layers and the reference q1/q2 networks
+    Equi(bench_equi::Args),
+}
+
+fn threads(flag: Option<usize>) -> Result<usize> {
+    if let Some(t) = flag {
+        anyhow::ensure!(t >= 1, "--threads must be at least 1");
+        return Ok(t);
+    }
+    if let Ok(s) = std::env::var("SYMGRASP_THREADS") {
+        return s.parse::<usize>().ok().filter(|&t| t >= 1).ok_or_else(|| anyhow::anyhow!("SYMGRASP_THREADS must be a positive integer, got {s:?}"));
+    }
+    Ok(std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1))
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    // libtorch's default OpenMP pool collapsed on a loaded 2-core machine: always set it.
+    let t = threads(cli.threads)?;
+    tch::set_num_threads(t as i32);
+    tch::set_num_interop_threads(1);
+    match cli.cmd {
+        Cmd::Equi { cmd: EquiCmd::Check { json } } => equi_check::run(json),
+        Cmd::Bench { cmd: BenchCmd::Equi(args) } => bench_equi::run(&args, t),
+    }
+}

@@ -1,0 +1,145 @@
+//! `symgrasp equi check`: exact equivariance of every layer type and of both reference
+//! networks, e2cnn's basis sizes, and the paper networks' parameter counts.
+
+use anyhow::Result;
+use equi::basis::kernel_basis;
+use equi::check::{exact_equivariance_error, interpolated_equivariance_error, smooth_image};
+use equi::{ConvMode, ConvSpec, FieldType, GTensor, Group, GroupPool, Pointwise, R2Conv, Representation};
+use learner::{EquiNet, Q1Config, Q1Net, Q2Config, Q2Net};
+use serde_json::{json, Map, Value};
+use tch::{nn, Device, Kind, Tensor};
+
+fn field_types(g: &Group) -> Result<Vec<FieldType>> {
+    let triv = Representation::trivial(g);
+    let reg = Representation::regular(g);
+    let q = match g.kind() {
+        equi::GroupKind::Cyclic => Representation::quotient_rotations(g, 2)?,
+        equi::GroupKind::Dihedral => Representation::quotient_dihedral(g, 2)?,
+    };
+    Ok(vec![
+        FieldType::repeat(g, &triv, 2)?,
+        FieldType::repeat(g, &reg, 2)?,
+        FieldType::repeat(g, &q, 2)?,
+        FieldType::new(g, vec![triv, reg, q])?,
+    ])
+}
+
+/// Worst exact error over conv layers (all field-type pairs), pointwise layers, and networks.
+fn exact_errors() -> Result<(f64, Map<String, Value>)> {
+    tch::manual_seed(0);
+    let mut parts = Map::new();
+    let mut worst_layers: f64 = 0.0;
+    for g in [Group::cyclic(4)?, Group::dihedral(4)?, Group::cyclic(16)?] {
+        let types = field_types(&g)?;
+        for ti in &types {
+            for to in &types {
+                let vs = nn::VarStore::new(Device::Cpu);
+                let conv = R2Conv::new(&vs.root(), "conv", ti, to, ConvSpec::same(3))?;
+                let x = Tensor::randn([2, ti.channels() as i64, 11, 11], (Kind::Float, Device::Cpu));
+                let e = tch::no_grad(|| exact_equivariance_error(ti, to, &x, &|t| Ok(conv.forward(&GTensor::new(t.shallow_clone(), ti)?)?.tensor)))?;
+                worst_layers = worst_layers.max(e);
+            }
+            let x = Tensor::randn([2, ti.channels() as i64, 16, 16], (Kind::Float, Device::Cpu));
+            for op in [equi::PointwiseOp::ReLU, equi::PointwiseOp::MaxPool(2), equi::PointwiseOp::Upsample(2)] {
+                let l = Pointwise::new("pw", ti, op)?;
+                let e = exact_equivariance_error(ti, ti, &x, &|t| Ok(l.forward(&GTensor::new(t.shallow_clone(), ti)?)?.tensor))?;
+                worst_layers = worst_layers.max(e);
+            }
+            let gp = GroupPool::new("gp", ti)?;
+            let e = exact_equivariance_error(ti, gp.out_type(), &x, &|t| Ok(gp.forward(&GTensor::new(t.shallow_clone(), ti)?)?.tensor))?;
+            worst_layers = worst_layers.max(e);
+        }
+    }
+    parts.insert("layers".into(), json!(worst_layers));
+    let q1 = Q1Net::new(&Q1Config::paper(), Device::Cpu, ConvMode::Equivariant)?;
+    let d4 = Group::dihedral(4)?;
+    let t = FieldType::trivial(&d4, 1)?;
+    let x = Tensor::rand([1, 1, 32, 32], (Kind::Float, Device::Cpu)) * 0.1;
+    let e1 = tch::no_grad(|| exact_equivariance_error(&t, &t, &x, &|x| Ok(q1.forward(x)?)))?;
+    parts.insert("paper_q1".into(), json!(e1));
+    let q2 = Q2Net::new(&Q2Config::paper(), Device::Cpu, ConvMode::Equivariant)?;
+    let x = Tensor::rand([2, 1, 32, 32], (Kind::Float, Device::Cpu)) * 0.1;
+    let e2 = tch::no_grad(|| -> Result<f64> {
+        let y = q2.forward(&x)?;
+        let mut w: f64 = 0.0;
+        for q in 1..4 {
+            w = w.max(equi::check::rel_error(&q2.forward(&x.rot90(q, [2, 3]))?, &y.roll([4 * q], [2])));
+        }
+        Ok(w)
+    })?;
+    parts.insert("paper_q2".into(), json!(e2));
+    Ok((worst_layers.max(e1).max(e2), parts))
+}
+
+fn basis_sizes() -> Result<Map<String, Value>> {
+    let d4 = Group::dihedral(4)?;
+    let c16 = Group::cyclic(16)?;
+    let (dt, dr) = (Representation::trivial(&d4), Representation::regular(&d4));
+    let (ct, cr, cq) = (Representation::trivial(&c16), Representation::regular(&c16), Representation::quotient_rotations(&c16, 2)?);
+    let cases = [
+        ("D4_k3_trivial_regular", &dt, &dr, 3),
+        ("D4_k3_regular_regular", &dr, &dr, 3),
+        ("D4_k3_regular_trivial", &dr, &dt, 3),
+        ("D4_k1_trivial_trivial", &dt, &dt, 1),
+        ("C16_k7_trivial_regular", &ct, &cr, 7),
+        ("C16_k5_regular_regular", &cr, &cr, 5),
+        ("C16_k3_regular_regular", &cr, &cr, 3),
+        ("C16_k4_regular_quotient", &cr, &cq, 4),
+    ];
+    let mut m = Map::new();
+    for (name, i, o, k) in cases {
+        m.insert(name.into(), json!(kernel_basis(i, o, k)?.size));
+    }
+    Ok(m)
+}
+
+/// Interpolated (non-grid) rotation error of a C_n conv against an unconstrained one.
+fn interpolated(n: usize) -> Result<(f64, f64)> {
+    let g = Group::cyclic(n)?;
+    let ti = FieldType::trivial(&g, 1)?;
+    let to = FieldType::regular(&g, 2)?;
+    let vs = nn::VarStore::new(Device::Cpu);
+    let eq = R2Conv::new(&vs.root(), "equi", &ti, &to, ConvSpec::same(7))?;
+    let pvs = nn::VarStore::new(Device::Cpu);
+    let plain = R2Conv::build(&pvs.root(), "plain", &ti, &to, ConvSpec::same(7), ConvMode::Plain)?;
+    tch::no_grad(|| pvs.variables().into_values().for_each(|mut v| { let _ = v.normal_(0.0, 0.1); }));
+    let x = smooth_image(2, 1, 41, 12, 3.0, 7);
+    let (mut we, mut wp): (f64, f64) = (0.0, 0.0);
+    for k in 1..n {
+        let e = g.element(k);
+        if g.grid_action(e).is_some() {
+            continue;
+        }
+        let run = |c: &R2Conv| interpolated_equivariance_error(&to, e, &x, 12.0, &|t| Ok(c.forward(&GTensor::new(t.shallow_clone(), &ti)?)?.tensor));
+        we = we.max(run(&eq)?);
+        wp = wp.max(run(&plain)?);
+    }
+    Ok((we, wp))
+}
+
+pub fn run(as_json: bool) -> Result<()> {
+    let (max_err, parts) = exact_errors()?;
+    let sizes = basis_sizes()?;
+    let q1 = Q1Net::new(&Q1Config::paper(), Device::Cpu, ConvMode::Equivariant)?.num_params();
+    let q2 = Q2Net::new(&Q2Config::paper(), Device::Cpu, ConvMode::Equivariant)?.num_params();
+    let (c16e, c16p) = interpolated(16)?;
+    let (c8e, c8p) = interpolated(8)?;
+    let out = json!({
+        "max_rel_error_exact": max_err,
+        "exact_errors": parts,
+        "basis_sizes": sizes,
+        "paper_q1_params": q1,
+        "paper_q2_params": q2,
+        "interpolated_rotation_error": {
+            "C16": {"equivariant": c16e, "unconstrained": c16p},
+            "C8": {"equivariant": c8e, "unconstrained": c8p},
+        },
+    });
+    if as_json {
+        println!("{}", serde_json::to_string(&out)?);
+    } else {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    }
+    anyhow::ensure!(max_err <= 1e-5, "exact equivariance error {max_err:e} exceeds 1e-5");
+    Ok(())
+}
