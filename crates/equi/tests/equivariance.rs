@@ -105,7 +105,7 @@ fn pointwise_layers_are_exactly_equivariant() {
 #[test]
 fn grid_rotation_matches_counter_clockwise_convention() {
     // A pixel at the top right (x = 1, y = 1) goes to the top left under +90°.
-    let mut t = Tensor::zeros([1, 1, 3, 3], (Kind::Float, Device::Cpu));
+    let t = Tensor::zeros([1, 1, 3, 3], (Kind::Float, Device::Cpu));
     let _ = t.get(0).get(0).get(0).get(2).fill_(1.0);
     let g = Group::cyclic(4).unwrap();
     let r = g.grid_action(g.rotation(1)).unwrap().apply(&t);
