@@ -10,5 +10,5 @@ source "$ROOT/.libtorch/env.sh"
 cd "$ROOT"
 cargo test --release --workspace "$@"
 # the command contract other checks rely on
-./target/release/symgrasp equi check --json > /dev/null
+"$ROOT/symgrasp" equi check --json > /dev/null
 echo "symgrasp equi check: ok"
