@@ -36,6 +36,16 @@ fn median_ms(reps: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
     Ok(t[t.len() / 2])
 }
 
+/// Clears accumulated gradients so each timed backward does the same work.
+fn zero_grads(vs: &nn::VarStore) {
+    for v in vs.variables().values() {
+        let mut g = v.grad();
+        if g.defined() {
+            let _ = g.zero_();
+        }
+    }
+}
+
 /// A plain tch UNet with q1's channel counts (regular fields × |G|), built independently of
 /// the equivariant library: the baseline exported inference is compared with.
 struct RawUNet {
@@ -145,7 +155,7 @@ fn layer_bench(reps: usize, name: &str, g: &Group, fi: usize, fo: usize, k: usiz
     let x = GTensor::new(Tensor::randn([batch, ti.channels() as i64, side, side], (Kind::Float, Device::Cpu)), &ti)?;
     let train = median_ms(reps, || Ok(drop(c.forward(&x)?)))?;
     let fwd_bwd = median_ms(reps, || {
-        vs.variables().values().for_each(|v| { let mut g = v.grad(); if g.defined() { let _ = g.zero_(); } });
+        zero_grads(&vs);
         c.forward(&x)?.tensor.sum(Kind::Float).backward();
         Ok(())
     })?;
@@ -192,13 +202,13 @@ pub fn run(args: &Args, threads: usize) -> Result<()> {
         q2.set_training(true);
         let q1_train = median_ms(reps, || Ok(drop(q1.forward(&x1)?)))?;
         let q1_fb = median_ms(reps, || {
-            q1.var_store().variables().values().for_each(|v| { let mut g = v.grad(); if g.defined() { let _ = g.zero_(); } });
+            zero_grads(q1.var_store());
             q1.forward(&x1)?.sum(Kind::Float).backward();
             Ok(())
         })?;
         let q2_train = median_ms(reps, || Ok(drop(q2.forward(&x2)?)))?;
         let q2_fb = median_ms(reps, || {
-            q2.var_store().variables().values().for_each(|v| { let mut g = v.grad(); if g.defined() { let _ = g.zero_(); } });
+            zero_grads(q2.var_store());
             q2.forward(&x2)?.sum(Kind::Float).backward();
             Ok(())
         })?;
