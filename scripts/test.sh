@@ -8,7 +8,11 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 # shellcheck source=/dev/null
 source "$ROOT/.libtorch/env.sh"
 cd "$ROOT"
-cargo test --release --workspace "$@"
+log="$(mktemp)"
+trap 'rm -f "$log"' EXIT
+cargo test --release --workspace "$@" 2>&1 | tee "$log"
 # the command contract other checks rely on
 "$ROOT/symgrasp" equi check --json > /dev/null
 echo "symgrasp equi check: ok"
+# one closing summary over all test binaries (cargo's own last line is the doc-test binary's)
+awk '/^test result:/ { p += $4; f += $6; s += $8 } END { printf "tests: %d passed, %d failed, %d skipped\n", p, f, s }' "$log"
