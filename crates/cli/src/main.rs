@@ -2,6 +2,8 @@
 
 mod bench_equi;
 mod equi_check;
+mod images;
+mod sim_cmd;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -23,6 +25,11 @@ enum Cmd {
         #[command(subcommand)]
         cmd: EquiCmd,
     },
+    /// Bin-picking simulator
+    Sim {
+        #[command(subcommand)]
+        cmd: SimCmd,
+    },
     /// Benchmarks (timings, not tests)
     Bench {
         #[command(subcommand)]
@@ -38,6 +45,14 @@ enum EquiCmd {
         #[arg(long)]
         json: bool,
     },
+}
+
+#[derive(Subcommand)]
+enum SimCmd {
+    /// Drop a scene and write its heightmap, RGB, id and mask images
+    Render(sim_cmd::RenderArgs),
+    /// Run the scripted grasper: success rate and time per attempt
+    Heuristic(sim_cmd::HeuristicArgs),
 }
 
 #[derive(Subcommand)]
@@ -65,6 +80,8 @@ fn main() -> Result<()> {
     tch::set_num_interop_threads(1);
     match cli.cmd {
         Cmd::Equi { cmd: EquiCmd::Check { json } } => equi_check::run(json),
+        Cmd::Sim { cmd: SimCmd::Render(args) } => sim_cmd::render(&args),
+        Cmd::Sim { cmd: SimCmd::Heuristic(args) } => sim_cmd::heuristic(&args),
         Cmd::Bench { cmd: BenchCmd::Equi(args) } => bench_equi::run(&args, t),
     }
 }

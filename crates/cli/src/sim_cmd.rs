@@ -1,0 +1,135 @@
+//! `symgrasp sim …`: render a scene, run the scripted grasper.
+
+use anyhow::{Context, Result};
+use clap::Args;
+use std::path::{Path, PathBuf};
+
+use sim::heuristic::{median, run_heuristic};
+use sim::{BinPickingEnv, GraspEnv, Heuristic, SimConfig};
+
+use crate::images::{colorize, id_colors, write_rgb};
+
+#[derive(Args, Clone, Debug)]
+pub struct SceneArgs {
+    /// episode seed
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// folder of *.obj meshes (default: built-in procedural objects)
+    #[arg(long)]
+    pub objects: Option<PathBuf>,
+    /// TOML file overriding simulator settings (any field of the sim config)
+    #[arg(long)]
+    pub sim_config: Option<PathBuf>,
+}
+
+#[derive(Args, Debug)]
+pub struct RenderArgs {
+    #[command(flatten)]
+    pub scene: SceneArgs,
+    /// output folder for heightmap.png, rgb.png, ids.png
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Args, Debug)]
+pub struct HeuristicArgs {
+    #[command(flatten)]
+    pub scene: SceneArgs,
+    #[arg(long, default_value_t = 200)]
+    pub attempts: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The simulator config from the defaults, an optional TOML file and the --objects flag.
+pub fn load_sim_config(args: &SceneArgs) -> Result<SimConfig> {
+    let mut cfg = match &args.sim_config {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
+            toml::from_str(&text).with_context(|| format!("{}: not a valid simulator config", p.display()))?
+        }
+        None => SimConfig::default(),
+    };
+    if let Some(d) = &args.objects {
+        anyhow::ensure!(d.is_dir(), "--objects {}: not a folder", d.display());
+        cfg = cfg.with_objects(Some(d.clone()));
+    }
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+/// Builds the environment and reports meshes that were skipped.
+pub fn make_env(args: &SceneArgs) -> Result<BinPickingEnv> {
+    let env = BinPickingEnv::new(load_sim_config(args)?)?;
+    for e in &env.skipped_meshes {
+        eprintln!("warning: skipped {e}");
+    }
+    Ok(env)
+}
+
+pub fn render(args: &RenderArgs) -> Result<()> {
+    let mut env = make_env(&args.scene)?;
+    let info = env.reset(args.scene.seed)?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    let obs = env.observe();
+    let max_h = obs.heightmap.data.iter().copied().fold(0.0f32, f32::max).max(0.01);
+    let out = |name: &str| -> PathBuf { Path::new(&args.out).join(name) };
+    write_rgb(&out("heightmap.png"), &colorize(&obs.heightmap, max_h))?;
+    write_rgb(&out("rgb.png"), &obs.rgb)?;
+    write_rgb(&out("ids.png"), &id_colors(&obs.ids))?;
+    let mask = env.action_mask();
+    let mask_img = sim::Grid {
+        rows: mask.rows,
+        cols: mask.cols,
+        data: mask.data.iter().map(|&m| if m { [255u8; 3] } else { [0u8; 3] }).collect(),
+    };
+    write_rgb(&out("mask.png"), &mask_img)?;
+    println!(
+        "seed {}: {} objects ({} fell out), settled {}, reset {:.1} ms; max height {:.3} m; wrote heightmap.png rgb.png ids.png mask.png to {}",
+        args.scene.seed,
+        info.objects,
+        info.removed_outside,
+        info.settled,
+        info.wall_ms,
+        max_h,
+        args.out.display()
+    );
+    Ok(())
+}
+
+pub fn heuristic(args: &HeuristicArgs) -> Result<()> {
+    anyhow::ensure!(args.attempts >= 1, "--attempts must be at least 1");
+    let mut env = make_env(&args.scene)?;
+    let run = run_heuristic(&mut env, &Heuristic::default(), args.attempts, args.scene.seed)?;
+    if args.json {
+        let j = serde_json::json!({
+            "attempts": run.attempts,
+            "success_rate": run.success_rate(),
+            "median_ms_per_attempt": median(&run.attempt_cpu_ms),
+            "median_wall_ms_per_attempt": median(&run.attempt_wall_ms),
+            "resets": run.resets,
+            "median_reset_ms": median(&run.reset_cpu_ms),
+            "median_reset_wall_ms": median(&run.reset_wall_ms),
+            "median_steps_per_attempt": median(&run.attempt_steps),
+            "median_steps_per_reset": median(&run.reset_steps),
+            "resets_settled": run.reset_settled,
+            "collision_rate": run.collisions as f64 / run.attempts.max(1) as f64,
+            "per_object": run.per_object.iter().map(|(k, s, n)| serde_json::json!({"object": k, "successes": s, "attempts": n})).collect::<Vec<_>>(),
+        });
+        println!("{j}");
+    } else {
+        println!(
+            "{} attempts, success {:.1} %, {} resets; CPU ms per attempt median {:.1} (wall {:.1}); reset median {:.1} ms CPU",
+            run.attempts,
+            100.0 * run.success_rate(),
+            run.resets,
+            median(&run.attempt_cpu_ms),
+            median(&run.attempt_wall_ms),
+            median(&run.reset_cpu_ms)
+        );
+        for (k, s, n) in &run.per_object {
+            println!("  {k:<16} {s:>4} / {n:<4}");
+        }
+    }
+    Ok(())
+}

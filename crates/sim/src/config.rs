@@ -1,0 +1,324 @@
+//! Every number of the simulator in one serialisable place. Defaults follow the paper's
+//! environment (`original-implementation.md` §1) and the rapier settings measured in
+//! `physics-notes.md`; any field can be overridden from a TOML file.
+
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+use crate::error::{Result, SimError};
+use crate::grid::View;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimConfig {
+    pub view: View,
+    pub physics: PhysicsConfig,
+    pub tray: TrayConfig,
+    pub objects: ObjectConfig,
+    pub drop: DropConfig,
+    pub gripper: GripperConfig,
+    pub camera: CameraConfig,
+    pub episode: EpisodeConfig,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            view: View::default(),
+            physics: PhysicsConfig::default(),
+            tray: TrayConfig::default(),
+            objects: ObjectConfig::default(),
+            drop: DropConfig::default(),
+            gripper: GripperConfig::default(),
+            camera: CameraConfig::default(),
+            episode: EpisodeConfig::default(),
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PhysicsConfig {
+    /// Steps per second. 240 Hz is needed for stiff grasps (120 Hz: 64 % heuristic success).
+    pub rate_hz: f32,
+    pub solver_iterations: usize,
+    /// rapier's length unit: objects are centimetre-sized.
+    pub length_unit: f32,
+    /// Contact natural frequency; rapier's 30 Hz default lets fingers sink millimetres.
+    pub contact_hz: f32,
+    /// Angular damping of objects: a work-around for rapier's rolling defect (physics-notes §4.2).
+    pub angular_damping: f32,
+    pub linear_damping: f32,
+    /// Quasi-static test: the scene counts as settled once every object's fastest point
+    /// has moved slower than this (m/s) for `settle_hold_s`.
+    pub settle_speed: f32,
+    pub settle_hold_s: f32,
+    /// Upper bound on settling after the drop, and after each grasp attempt.
+    pub settle_max_reset_s: f32,
+    pub settle_max_attempt_s: f32,
+}
+
+impl Default for PhysicsConfig {
+    fn default() -> Self {
+        PhysicsConfig {
+            rate_hz: 240.0,
+            solver_iterations: 4,
+            length_unit: 0.1,
+            contact_hz: 120.0,
+            angular_damping: 0.5,
+            linear_damping: 0.0,
+            settle_speed: 0.01,
+            settle_hold_s: 0.25,
+            settle_max_reset_s: 3.0,
+            settle_max_attempt_s: 1.0,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrayConfig {
+    /// Inner floor side, metres (the paper: 0.30).
+    pub floor_size: f32,
+    /// Wall incline from the ground, degrees (the original's inner walls: 70°).
+    pub wall_angle_deg: f32,
+    /// Height up to which walls are drawn in the images, metres.
+    pub wall_height: f32,
+    pub floor_friction: f32,
+    /// The original's walls are frictionless, so objects slide to the floor.
+    pub wall_friction: f32,
+    /// RGB in [0, 1].
+    pub color: [f32; 3],
+}
+
+impl Default for TrayConfig {
+    fn default() -> Self {
+        TrayConfig {
+            floor_size: 0.30,
+            wall_angle_deg: 70.0,
+            wall_height: 0.1,
+            floor_friction: 0.5,
+            wall_friction: 0.0,
+            color: [0.35, 0.35, 0.4],
+        }
+    }
+}
+
+/// Where the objects of an episode come from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObjectSource {
+    /// The built-in random generator (boxes, cylinders, capsules, hulls, compounds).
+    Procedural,
+    /// Every `*.obj` of a folder is one object.
+    MeshDir(PathBuf),
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObjectConfig {
+    pub source: ObjectSource,
+    pub count: usize,
+    /// Mass of mesh objects, kg (the paper: 0.15).
+    pub mesh_mass: f32,
+    /// Density of procedural objects, kg/m³ (20–100 g for the generated sizes).
+    pub procedural_density: f32,
+    pub friction: f32,
+    /// Mesh objects keep at most this many convex parts (neighbouring parts are merged where
+    /// that adds the least volume); contact cost grows with the number of part pairs.
+    pub max_mesh_parts: usize,
+    /// …and at most this many vertices per part (farthest-point decimation of the hull).
+    pub max_part_vertices: usize,
+    /// Object colours are drawn uniformly per channel from this range (the paper: [0.6, 1]).
+    pub color_range: [f32; 2],
+}
+
+impl Default for ObjectConfig {
+    fn default() -> Self {
+        ObjectConfig {
+            source: ObjectSource::Procedural,
+            count: 15,
+            mesh_mass: 0.15,
+            procedural_density: 600.0,
+            friction: 0.6,
+            max_mesh_parts: 8,
+            max_part_vertices: 32,
+            color_range: [0.6, 1.0],
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DropOrientation {
+    /// Yaw only (the paper); procedural shapes still come in random resting poses.
+    Yaw,
+    /// A uniformly random rotation.
+    Full,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DropConfig {
+    pub height: f32,
+    /// Objects land within ± this of the tray centre in x and y.
+    pub xy_range: f32,
+    pub orientation: DropOrientation,
+    /// Time between two drops.
+    pub interval_s: f32,
+}
+
+impl Default for DropConfig {
+    fn default() -> Self {
+        DropConfig { height: 0.40, xy_range: 0.05, orientation: DropOrientation::Yaw, interval_s: 0.17 }
+    }
+}
+
+/// How the grasp height comes from the heightmap (the agent outputs only x, y, θ).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "rule")]
+pub enum ZRule {
+    /// The paper's rule: mean of the (2·half+1)² patch at the pixel minus `offset`.
+    Patch { half: usize, offset: f32, min: f32 },
+    /// The original code's rule (§1.7): a strip along the closing direction (`length` px
+    /// along it, `width` across), mean of its 3rd..12th highest values minus `offset`.
+    Strip { length: usize, width: usize, offset: f32, min: f32 },
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GripperConfig {
+    /// Maximum opening between the finger pads, metres (Robotiq 2F-85: 0.085).
+    pub max_opening: f32,
+    /// Finger box: thickness along the closing axis, width across it, length.
+    pub finger_size: [f32; 3],
+    pub finger_mass: f32,
+    pub finger_friction: f32,
+    /// Force limit of each finger motor, N (20 N squeezes rounded objects out).
+    pub finger_force: f32,
+    pub close_speed: f32,
+    pub approach_height: f32,
+    pub descend_speed: f32,
+    pub descend_slow_speed: f32,
+    /// The last part of the descent is slow.
+    pub slow_zone: f32,
+    /// Stop descending when the fingers' vertical contact force exceeds this, N.
+    pub stop_force: f32,
+    pub lift_height: f32,
+    pub lift_speed: f32,
+    pub hold_s: f32,
+    /// An object counts as grasped once it has risen this much.
+    pub success_rise: f32,
+    pub z_rule: ZRule,
+}
+
+impl Default for GripperConfig {
+    fn default() -> Self {
+        GripperConfig {
+            max_opening: 0.085,
+            finger_size: [0.01, 0.022, 0.05],
+            finger_mass: 0.1,
+            finger_friction: 1.0,
+            finger_force: 10.0,
+            close_speed: 0.15,
+            approach_height: 0.10,
+            descend_speed: 0.3,
+            descend_slow_speed: 0.1,
+            slow_zone: 0.03,
+            stop_force: 15.0,
+            lift_height: 0.15,
+            lift_speed: 0.3,
+            hold_s: 0.25,
+            success_rise: 0.1,
+            z_rule: ZRule::Patch { half: 2, offset: 0.02, min: 0.004 },
+        }
+    }
+}
+
+/// Optional depth-sensor imperfections applied to the heightmap.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraConfig {
+    /// Standard deviation of additive Gaussian height noise, metres (0 = off).
+    pub noise_std: f32,
+    /// Probability that a pixel has no reading; dropped pixels read 0 (the floor).
+    pub dropout: f32,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        CameraConfig { noise_std: 0.0, dropout: 0.0 }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EpisodeConfig {
+    pub max_attempts: usize,
+    /// Height threshold of the action mask, metres.
+    pub mask_threshold: f32,
+    /// Dilation radius of the action mask, pixels.
+    pub mask_dilation: usize,
+    /// Reward of a success during which a finger collided (the paper's RGB experiments: 0.8);
+    /// `None`: every success is worth 1.
+    pub collision_reward: Option<f32>,
+}
+
+impl Default for EpisodeConfig {
+    fn default() -> Self {
+        EpisodeConfig { max_attempts: 30, mask_threshold: 0.005, mask_dilation: 4, collision_reward: None }
+    }
+}
+
+impl SimConfig {
+    /// The default scene with objects from a mesh folder.
+    pub fn with_objects(mut self, dir: Option<PathBuf>) -> Self {
+        if let Some(d) = dir {
+            self.objects.source = ObjectSource::MeshDir(d);
+        }
+        self
+    }
+
+    /// Rejects values that would make the simulation meaningless, naming the field.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: &str| Err(SimError::Config(m.to_string()));
+        let v = &self.view;
+        if !(v.size > 0.0 && v.size.is_finite()) || v.pixels < 8 || 2 * v.action_border >= v.pixels {
+            return bad("view: size must be > 0, pixels ≥ 8 and the action border less than half the pixels");
+        }
+        let p = &self.physics;
+        if !(p.rate_hz >= 30.0 && p.rate_hz <= 10_000.0) || p.solver_iterations == 0 {
+            return bad("physics: rate_hz must be in [30, 10000] and solver_iterations ≥ 1");
+        }
+        if !(self.tray.floor_size > 0.0 && self.tray.floor_size <= v.size) {
+            return bad("tray.floor_size must be in (0, view.size]");
+        }
+        if !(self.tray.wall_angle_deg > 10.0 && self.tray.wall_angle_deg <= 90.0) {
+            return bad("tray.wall_angle_deg must be in (10, 90]");
+        }
+        if self.objects.count == 0 || self.objects.count > 200 {
+            return bad("objects.count must be in 1..=200");
+        }
+        let [lo, hi] = self.objects.color_range;
+        if !(0.0 <= lo && lo <= hi && hi <= 1.0) {
+            return bad("objects.color_range must satisfy 0 ≤ lo ≤ hi ≤ 1");
+        }
+        if !(self.objects.mesh_mass > 0.0 && self.objects.procedural_density > 0.0) {
+            return bad("objects.mesh_mass and objects.procedural_density must be > 0");
+        }
+        let g = &self.gripper;
+        if !(g.max_opening > 0.01 && g.finger_force > 0.0 && g.close_speed > 0.0) {
+            return bad("gripper: max_opening > 1 cm, finger_force > 0 and close_speed > 0 are required");
+        }
+        if g.finger_size.iter().any(|s| !(*s > 0.0)) {
+            return bad("gripper.finger_size entries must be > 0");
+        }
+        if !(0.0..1.0).contains(&self.camera.dropout) || !(self.camera.noise_std >= 0.0) {
+            return bad("camera: dropout must be in [0, 1) and noise_std ≥ 0");
+        }
+        if self.episode.max_attempts == 0 {
+            return bad("episode.max_attempts must be ≥ 1");
+        }
+        Ok(())
+    }
+}

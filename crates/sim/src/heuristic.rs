@@ -1,0 +1,203 @@
+//! A scripted grasper, the sanity baseline: it reads the object-id image (privileged
+//! information no learner gets), grasps a random visible object at its mask centroid
+//! across its narrow side, and keeps the first angle whose width fits the gripper and
+//! whose finger footprints are clear on the heightmap.
+
+use rand::seq::SliceRandom;
+use rand::Rng;
+
+use crate::config::SimConfig;
+use crate::env::{GraspAction, Observation};
+use crate::grasp::grasp_height;
+use crate::gripper::Gripper;
+
+#[derive(Clone, Debug)]
+pub struct Heuristic {
+    /// Objects with fewer visible pixels are ignored.
+    pub min_pixels: usize,
+    /// Widest object extent along the closing direction the gripper should try, metres.
+    pub max_width: f32,
+    /// Finger footprints must lie this far below the grasp height, metres.
+    pub clearance: f32,
+}
+
+impl Default for Heuristic {
+    fn default() -> Self {
+        Heuristic { min_pixels: 15, max_width: 0.078, clearance: 0.005 }
+    }
+}
+
+impl Heuristic {
+    pub fn choose<R: Rng>(&self, obs: &Observation, config: &SimConfig, rng: &mut R) -> Option<GraspAction> {
+        let view = &config.view;
+        let res = view.resolution();
+        let n = view.pixels;
+        let max_id = obs.ids.data.iter().copied().max().unwrap_or(0) as usize;
+        let mut pixels: Vec<Vec<(f32, f32)>> = vec![Vec::new(); max_id + 1];
+        for r in 0..n {
+            for c in 0..n {
+                let id = obs.ids[(r, c)] as usize;
+                if id > 0 {
+                    pixels[id].push((r as f32, c as f32));
+                }
+            }
+        }
+        let mut candidates: Vec<usize> = (1..=max_id).filter(|&i| pixels[i].len() >= self.min_pixels).collect();
+        candidates.shuffle(rng);
+        let g = &config.gripper;
+        let open = Gripper::open_offset(g) / res; // finger centre distance from the grasp centre, px
+        let [thick, wide, _] = g.finger_size.map(|s| s / res / 2.0);
+        let half_floor = config.tray.floor_size / 2.0;
+        for id in candidates {
+            let px = &pixels[id];
+            let k = px.len() as f32;
+            let (mr, mc) = px.iter().fold((0.0, 0.0), |(a, b), (r, c)| (a + r / k, b + c / k));
+            // 2-D PCA of the mask: the major axis angle in (row, col) = (x, y) coordinates.
+            let (mut srr, mut scc, mut src) = (0.0, 0.0, 0.0);
+            for (r, c) in px {
+                srr += (r - mr) * (r - mr);
+                scc += (c - mc) * (c - mc);
+                src += (r - mr) * (c - mc);
+            }
+            let major = 0.5 * (2.0 * src).atan2(srr - scc);
+            let minor = major + std::f32::consts::FRAC_PI_2;
+            for dtheta in [0.0, 0.3, -0.3, 0.6, -0.6, std::f32::consts::FRAC_PI_2] {
+                let theta = minor + dtheta;
+                let (s, c) = theta.sin_cos();
+                let proj = px.iter().map(|(r, cc)| (r - mr) * c + (cc - mc) * s);
+                let (lo, hi) = proj.fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+                if (hi - lo + 1.0) * res > self.max_width {
+                    continue;
+                }
+                let z = grasp_height(&obs.heightmap, mr, mc, theta, &g.z_rule);
+                let clear = [-1.0f32, 1.0].iter().all(|side| {
+                    let (fr, fc) = (mr + side * open * c, mc + side * open * s);
+                    let (ti, wi) = (thick.ceil() as i64, wide.ceil() as i64);
+                    (-ti..=ti).all(|u| {
+                        (-wi..=wi).all(|v| {
+                            let r = fr + u as f32 * c - v as f32 * s;
+                            let cc = fc + u as f32 * s + v as f32 * c;
+                            let [x, y] = view.pixel_to_world(r, cc);
+                            let inside = (x - view.center[0]).abs() < half_floor && (y - view.center[1]).abs() < half_floor;
+                            inside
+                                && obs
+                                    .heightmap
+                                    .get_checked(r.round() as i64, cc.round() as i64)
+                                    .is_some_and(|h| *h < z + self.clearance)
+                        })
+                    })
+                });
+                if clear {
+                    return Some(GraspAction { row: mr, col: mc, theta });
+                }
+            }
+        }
+        None
+    }
+}
+
+/// The record of a scripted-grasper run.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct HeuristicRun {
+    pub attempts: usize,
+    pub successes: usize,
+    pub collisions: usize,
+    pub resets: usize,
+    /// Per attempt: wall and CPU milliseconds (choice + physics + new observation).
+    pub attempt_wall_ms: Vec<f64>,
+    pub attempt_cpu_ms: Vec<f64>,
+    pub reset_wall_ms: Vec<f64>,
+    pub reset_cpu_ms: Vec<f64>,
+    pub attempt_steps: Vec<f64>,
+    pub reset_steps: Vec<f64>,
+    pub reset_settled: usize,
+    /// (object kind aimed at, successes, attempts), sorted by kind.
+    pub per_object: Vec<(String, usize, usize)>,
+}
+
+impl HeuristicRun {
+    pub fn success_rate(&self) -> f64 {
+        self.successes as f64 / self.attempts.max(1) as f64
+    }
+}
+
+/// Median of a list (0 for an empty one).
+pub fn median(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(|a, b| a.total_cmp(b));
+    let m = s.len() / 2;
+    if s.len() % 2 == 1 { s[m] } else { 0.5 * (s[m - 1] + s[m]) }
+}
+
+/// Runs the heuristic for `attempts` grasps, starting a new episode (seed, seed+1, …) whenever
+/// one ends or the heuristic finds no candidate.
+pub fn run_heuristic(
+    env: &mut crate::env::BinPickingEnv,
+    heuristic: &Heuristic,
+    attempts: usize,
+    seed: u64,
+) -> crate::error::Result<HeuristicRun> {
+    use crate::clock::process_cpu_seconds;
+    use crate::env::GraspEnv;
+    use rand::SeedableRng;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0x5eed_0f_6a5b);
+    let mut run = HeuristicRun {
+        attempts: 0,
+        successes: 0,
+        collisions: 0,
+        resets: 0,
+        attempt_wall_ms: Vec::new(),
+        attempt_cpu_ms: Vec::new(),
+        reset_wall_ms: Vec::new(),
+        reset_cpu_ms: Vec::new(),
+        attempt_steps: Vec::new(),
+        reset_steps: Vec::new(),
+        reset_settled: 0,
+        per_object: Vec::new(),
+    };
+    let mut per: std::collections::BTreeMap<String, (usize, usize)> = Default::default();
+    let mut episode = seed;
+    let mut need_reset = true;
+    while run.attempts < attempts {
+        if need_reset || env.done().is_some() {
+            let c0 = process_cpu_seconds();
+            let info = env.reset(episode)?;
+            run.reset_cpu_ms.push((process_cpu_seconds() - c0) * 1e3);
+            run.reset_wall_ms.push(info.wall_ms);
+            run.reset_steps.push(info.steps as f64);
+            run.reset_settled += info.settled as usize;
+            run.resets += 1;
+            episode += 1;
+            need_reset = false;
+            continue;
+        }
+        let t0 = std::time::Instant::now();
+        let c0 = process_cpu_seconds();
+        let Some(action) = heuristic.choose(env.observe(), env.config(), &mut rng) else {
+            need_reset = true;
+            continue;
+        };
+        // The kind of object under the grasp point, for the per-kind breakdown.
+        let id = *env.observe().ids.get(action.row.round() as usize, action.col.round() as usize);
+        let target = env.scene().objects.iter().find(|o| o.id == id).map_or("(background)".to_string(), |o| o.name.clone());
+        let out = env.step(action)?;
+        run.attempt_cpu_ms.push((process_cpu_seconds() - c0) * 1e3);
+        run.attempt_wall_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+        run.attempts += 1;
+        run.attempt_steps.push(out.report.steps as f64);
+        if out.report.success {
+            run.successes += 1;
+        }
+        if out.report.collision {
+            run.collisions += 1;
+        }
+        let e = per.entry(target).or_default();
+        e.0 += out.report.success as usize;
+        e.1 += 1;
+    }
+    run.per_object = per.into_iter().map(|(k, (s, n))| (k, s, n)).collect();
+    Ok(run)
+}
