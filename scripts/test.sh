@@ -14,5 +14,16 @@ cargo test --release --workspace "$@" 2>&1 | tee "$log"
 # the command contract other checks rely on
 "$ROOT/symgrasp" equi check --json > /dev/null
 echo "symgrasp equi check: ok"
+sim_out="$("$ROOT/symgrasp" sim heuristic --attempts 20 --seed 1 --json)"
+for key in attempts success_rate median_ms_per_attempt resets; do
+  grep -q "\"$key\"" <<<"$sim_out" || { echo "symgrasp sim heuristic: no \"$key\" in $sim_out" >&2; exit 1; }
+done
+render_dir="$(mktemp -d)"
+trap 'rm -f "$log"; rm -rf "$render_dir"' EXIT
+"$ROOT/symgrasp" sim render --seed 1 --out "$render_dir" > /dev/null
+for img in heightmap rgb ids mask; do
+  test -s "$render_dir/$img.png" || { echo "symgrasp sim render: no $img.png" >&2; exit 1; }
+done
+echo "symgrasp sim heuristic / render: ok"
 # one closing summary over all test binaries (cargo's own last line is the doc-test binary's)
 awk '/^test result:/ { p += $4; f += $6; s += $8 } END { printf "tests: %d passed, %d failed, %d skipped\n", p, f, s }' "$log"

@@ -142,7 +142,7 @@ impl Default for ObjectConfig {
             procedural_density: 600.0,
             friction: 0.6,
             max_mesh_parts: 8,
-            max_part_vertices: 32,
+            max_part_vertices: 16,
             color_range: [0.6, 1.0],
         }
     }
@@ -230,7 +230,7 @@ impl Default for GripperConfig {
             lift_speed: 0.3,
             hold_s: 0.25,
             success_rise: 0.1,
-            z_rule: ZRule::Patch { half: 2, offset: 0.02, min: 0.004 },
+            z_rule: ZRule::Patch { half: 2, offset: 0.03, min: 0.004 },
         }
     }
 }

@@ -155,6 +155,45 @@ impl BinPickingEnv {
         self.obs = frame;
     }
 
+    /// Starts an episode with given objects at given poses (for scripted scenes and tests),
+    /// then settles it like a normal reset. Mass: `Some(kg)` or the procedural density.
+    pub fn reset_with_objects(&mut self, seed: u64, objects: &[(ObjectShape, Pose, [f32; 3], Option<f32>)]) -> Result<ResetInfo> {
+        let t0 = Instant::now();
+        if objects.is_empty() || objects.len() > u16::MAX as usize {
+            return Err(SimError::Config(format!("reset_with_objects needs 1..=65535 objects, got {}", objects.len())));
+        }
+        self.rng = StdRng::seed_from_u64(seed);
+        self.scene = Scene::new(&self.config);
+        for (i, (shape, pose, color, mass)) in objects.iter().enumerate() {
+            if !pose.is_finite() {
+                return Err(SimError::Config(format!("object {i} has a non-finite pose")));
+            }
+            self.scene.add_object(shape, *pose, *color, i as u16 + 1, *mass);
+        }
+        self.finish_reset(t0)
+    }
+
+    fn finish_reset(&mut self, t0: Instant) -> Result<ResetInfo> {
+        let settle_max = self.config.physics.settle_max_reset_s;
+        let (_, settled) = self.scene.settle(settle_max);
+        let mut removed = 0;
+        while let Some(id) = self.scene.escaped_object() {
+            let i = self.scene.objects.iter().position(|o| o.id == id).expect("escaped object exists");
+            self.scene.remove_object(i);
+            removed += 1;
+        }
+        self.attempts = 0;
+        self.done = if self.scene.objects.is_empty() { Some(DoneReason::TrayEmpty) } else { None };
+        self.refresh_observation();
+        Ok(ResetInfo {
+            objects: self.scene.objects.len(),
+            removed_outside: removed,
+            settled,
+            steps: self.scene.steps,
+            wall_ms: t0.elapsed().as_secs_f64() * 1e3,
+        })
+    }
+
     /// World position and fingertip height of an action, after validating it.
     pub fn action_target(&self, a: &GraspAction) -> Result<(f32, f32, f32)> {
         let n = self.config.view.pixels as f32;
@@ -205,24 +244,7 @@ impl GraspEnv for BinPickingEnv {
                 self.scene.step();
             }
         }
-        let settle_max = self.config.physics.settle_max_reset_s;
-        let (_, settled) = self.scene.settle(settle_max);
-        let mut removed = 0;
-        while let Some(id) = self.scene.escaped_object() {
-            let i = self.scene.objects.iter().position(|o| o.id == id).expect("escaped object exists");
-            self.scene.remove_object(i);
-            removed += 1;
-        }
-        self.attempts = 0;
-        self.done = if self.scene.objects.is_empty() { Some(DoneReason::TrayEmpty) } else { None };
-        self.refresh_observation();
-        Ok(ResetInfo {
-            objects: self.scene.objects.len(),
-            removed_outside: removed,
-            settled,
-            steps: self.scene.steps,
-            wall_ms: t0.elapsed().as_secs_f64() * 1e3,
-        })
+        self.finish_reset(t0)
     }
 
     fn observe(&self) -> &Observation {

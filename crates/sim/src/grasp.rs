@@ -24,6 +24,8 @@ pub struct GraspReport {
     pub hit_objects: Vec<u16>,
     /// The descent stopped early because the fingers pressed on something.
     pub stopped_by_force: bool,
+    /// The fingers closed completely: nothing was between them.
+    pub closed_empty: bool,
     /// Fingertip height aimed at, and reached.
     pub target_z: f32,
     pub reached_z: f32,
@@ -149,6 +151,7 @@ impl Scene {
             hit_tray,
             hit_objects,
             stopped_by_force,
+            closed_empty,
             target_z: z,
             reached_z,
             sim_s: steps as f32 * dt,

@@ -28,10 +28,34 @@ impl Default for Heuristic {
 }
 
 impl Heuristic {
-    pub fn choose<R: Rng>(&self, obs: &Observation, config: &SimConfig, rng: &mut R) -> Option<GraspAction> {
+    /// Whether both open fingers, centred at (row, col) ± the open offset along θ, land on
+    /// the tray floor below `z + clearance` everywhere in their footprint.
+    fn fingers_clear(&self, obs: &Observation, config: &SimConfig, row: f32, col: f32, theta: f32, z: f32) -> bool {
         let view = &config.view;
         let res = view.resolution();
-        let n = view.pixels;
+        let g = &config.gripper;
+        let open = Gripper::open_offset(g) / res;
+        let [thick, wide, _] = g.finger_size.map(|s| s / res / 2.0);
+        let half_floor = config.tray.floor_size / 2.0;
+        let (s, c) = theta.sin_cos();
+        let (ti, wi) = (thick.ceil() as i64, wide.ceil() as i64);
+        [-1.0f32, 1.0].iter().all(|side| {
+            let (fr, fc) = (row + side * open * c, col + side * open * s);
+            (-ti..=ti).all(|u| {
+                (-wi..=wi).all(|v| {
+                    let r = fr + u as f32 * c - v as f32 * s;
+                    let cc = fc + u as f32 * s + v as f32 * c;
+                    let [x, y] = view.pixel_to_world(r, cc);
+                    let inside = (x - view.center[0]).abs() < half_floor && (y - view.center[1]).abs() < half_floor;
+                    inside && obs.heightmap.get_checked(r.round() as i64, cc.round() as i64).is_some_and(|h| *h < z + self.clearance)
+                })
+            })
+        })
+    }
+
+    pub fn choose<R: Rng>(&self, obs: &Observation, config: &SimConfig, rng: &mut R) -> Option<GraspAction> {
+        let res = config.view.resolution();
+        let n = config.view.pixels;
         let max_id = obs.ids.data.iter().copied().max().unwrap_or(0) as usize;
         let mut pixels: Vec<Vec<(f32, f32)>> = vec![Vec::new(); max_id + 1];
         for r in 0..n {
@@ -45,9 +69,7 @@ impl Heuristic {
         let mut candidates: Vec<usize> = (1..=max_id).filter(|&i| pixels[i].len() >= self.min_pixels).collect();
         candidates.shuffle(rng);
         let g = &config.gripper;
-        let open = Gripper::open_offset(g) / res; // finger centre distance from the grasp centre, px
-        let [thick, wide, _] = g.finger_size.map(|s| s / res / 2.0);
-        let half_floor = config.tray.floor_size / 2.0;
+        let wide = g.finger_size[1] / res / 2.0;
         for id in candidates {
             let px = &pixels[id];
             let k = px.len() as f32;
@@ -61,34 +83,32 @@ impl Heuristic {
             }
             let major = 0.5 * (2.0 * src).atan2(srr - scc);
             let minor = major + std::f32::consts::FRAC_PI_2;
-            for dtheta in [0.0, 0.3, -0.3, 0.6, -0.6, std::f32::consts::FRAC_PI_2] {
-                let theta = minor + dtheta;
-                let (s, c) = theta.sin_cos();
-                let proj = px.iter().map(|(r, cc)| (r - mr) * c + (cc - mc) * s);
-                let (lo, hi) = proj.fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
-                if (hi - lo + 1.0) * res > self.max_width {
+            let (ms, mcos) = major.sin_cos();
+            let half_len = px.iter().map(|(r, c)| ((r - mr) * mcos + (c - mc) * ms).abs()).fold(0.0, f32::max);
+            // Centres along the major axis: the centroid first, then off-centre points, so
+            // long objects can be grasped across one end when the middle is blocked.
+            for t in [0.0f32, 0.3, -0.3] {
+                let (cr, cc) = (mr + t * half_len * mcos, mc + t * half_len * ms);
+                let on_object = obs.ids.get_checked(cr.round() as i64, cc.round() as i64).is_some_and(|&v| v as usize == id);
+                if !on_object {
                     continue;
                 }
-                let z = grasp_height(&obs.heightmap, mr, mc, theta, &g.z_rule);
-                let clear = [-1.0f32, 1.0].iter().all(|side| {
-                    let (fr, fc) = (mr + side * open * c, mc + side * open * s);
-                    let (ti, wi) = (thick.ceil() as i64, wide.ceil() as i64);
-                    (-ti..=ti).all(|u| {
-                        (-wi..=wi).all(|v| {
-                            let r = fr + u as f32 * c - v as f32 * s;
-                            let cc = fc + u as f32 * s + v as f32 * c;
-                            let [x, y] = view.pixel_to_world(r, cc);
-                            let inside = (x - view.center[0]).abs() < half_floor && (y - view.center[1]).abs() < half_floor;
-                            inside
-                                && obs
-                                    .heightmap
-                                    .get_checked(r.round() as i64, cc.round() as i64)
-                                    .is_some_and(|h| *h < z + self.clearance)
-                        })
-                    })
-                });
-                if clear {
-                    return Some(GraspAction { row: mr, col: mc, theta });
+                for dtheta in [0.0, 0.3, -0.3, 0.6, -0.6, std::f32::consts::FRAC_PI_2] {
+                    let theta = minor + dtheta;
+                    let (s, c) = theta.sin_cos();
+                    // Width of the object along θ within the band the fingers sweep.
+                    let (lo, hi) = px
+                        .iter()
+                        .filter(|(r, cc2)| ((cc2 - cc) * c - (r - cr) * s).abs() <= wide + 1.0)
+                        .map(|(r, cc2)| (r - cr) * c + (cc2 - cc) * s)
+                        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+                    if !(lo.is_finite() && (hi - lo + 1.0) * res <= self.max_width && lo < 0.0 && hi > 0.0) {
+                        continue;
+                    }
+                    let z = grasp_height(&obs.heightmap, cr, cc, theta, &g.z_rule);
+                    if self.fingers_clear(obs, config, cr, cc, theta, z) {
+                        return Some(GraspAction { row: cr, col: cc, theta });
+                    }
                 }
             }
         }
@@ -111,6 +131,11 @@ pub struct HeuristicRun {
     pub attempt_steps: Vec<f64>,
     pub reset_steps: Vec<f64>,
     pub reset_settled: usize,
+    /// Why episodes ended: a `DoneReason` or "no_candidate" (the heuristic found nothing to grasp).
+    pub episode_ends: std::collections::BTreeMap<String, usize>,
+    /// Failed attempts by what went wrong: fingers closed on nothing / something held but dropped.
+    pub failed_closed_empty: usize,
+    pub failed_stopped_by_force: usize,
     /// (object kind aimed at, successes, attempts), sorted by kind.
     pub per_object: Vec<(String, usize, usize)>,
 }
@@ -156,6 +181,9 @@ pub fn run_heuristic(
         attempt_steps: Vec::new(),
         reset_steps: Vec::new(),
         reset_settled: 0,
+        episode_ends: Default::default(),
+        failed_closed_empty: 0,
+        failed_stopped_by_force: 0,
         per_object: Vec::new(),
     };
     let mut per: std::collections::BTreeMap<String, (usize, usize)> = Default::default();
@@ -177,6 +205,7 @@ pub fn run_heuristic(
         let t0 = std::time::Instant::now();
         let c0 = process_cpu_seconds();
         let Some(action) = heuristic.choose(env.observe(), env.config(), &mut rng) else {
+            *run.episode_ends.entry("no_candidate".into()).or_default() += 1;
             need_reset = true;
             continue;
         };
@@ -188,6 +217,13 @@ pub fn run_heuristic(
         run.attempt_wall_ms.push(t0.elapsed().as_secs_f64() * 1e3);
         run.attempts += 1;
         run.attempt_steps.push(out.report.steps as f64);
+        if let Some(d) = out.done {
+            *run.episode_ends.entry(format!("{d:?}")).or_default() += 1;
+        }
+        if !out.report.success {
+            run.failed_closed_empty += out.report.closed_empty as usize;
+            run.failed_stopped_by_force += out.report.stopped_by_force as usize;
+        }
         if out.report.success {
             run.successes += 1;
         }

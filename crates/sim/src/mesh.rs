@@ -69,12 +69,30 @@ pub fn merge_parts(parts: Vec<Vec<Vector>>, max_parts: usize) -> Vec<Vec<Vector>
         Some((h.0 - a.0 - b.0, h))
     };
     let n = cl.len();
+    // Only parts whose bounds (grown by 5 mm) touch are merge candidates: hulls are the
+    // expensive part and far-apart parts make poor merges anyway.
+    let bounds = |c: &(f32, Vec<Vector>)| {
+        let lo = c.1.iter().fold(Vector::splat(f32::INFINITY), |a, v| a.min(*v)) - Vector::splat(0.005);
+        let hi = c.1.iter().fold(Vector::splat(f32::NEG_INFINITY), |a, v| a.max(*v)) + Vector::splat(0.005);
+        (lo, hi)
+    };
+    let near = |a: &(f32, Vec<Vector>), b: &(f32, Vec<Vector>)| {
+        let ((alo, ahi), (blo, bhi)) = (bounds(a), bounds(b));
+        alo.cmple(bhi).all() && blo.cmple(ahi).all()
+    };
+    let cost = |a: &(f32, Vec<Vector>), b: &(f32, Vec<Vector>), any: bool| -> Option<(f32, (f32, Vec<Vector>))> {
+        if !any && !near(a, b) {
+            return None;
+        }
+        cost(a, b)
+    };
+    let mut any = false;
     // Pairwise merge costs; recomputed only for the row of a newly merged cluster.
     let mut costs: Vec<Vec<f32>> = vec![vec![f32::INFINITY; n]; n];
     for i in 0..n {
         for j in i + 1..n {
             if let (Some(a), Some(b)) = (&cl[i], &cl[j]) {
-                costs[i][j] = cost(a, b).map_or(f32::INFINITY, |c| c.0);
+                costs[i][j] = cost(a, b, any).map_or(f32::INFINITY, |c| c.0);
             }
         }
     }
@@ -90,9 +108,21 @@ pub fn merge_parts(parts: Vec<Vec<Vector>>, max_parts: usize) -> Vec<Vec<Vector>
         }
         let (_, i, j) = best;
         if !best.0.is_finite() {
-            break;
+            if any {
+                break;
+            }
+            // No touching pair is left: allow any pair from now on.
+            any = true;
+            for i in 0..n {
+                for j in i + 1..n {
+                    if let (Some(a), Some(b)) = (&cl[i], &cl[j]) {
+                        costs[i][j] = cost(a, b, true).map_or(f32::INFINITY, |c| c.0);
+                    }
+                }
+            }
+            continue;
         }
-        let merged = cost(cl[i].as_ref().unwrap(), cl[j].as_ref().unwrap()).map(|c| c.1);
+        let merged = cost(cl[i].as_ref().unwrap(), cl[j].as_ref().unwrap(), true).map(|c| c.1);
         cl[i] = merged;
         cl[j] = None;
         alive -= 1;
@@ -100,7 +130,7 @@ pub fn merge_parts(parts: Vec<Vec<Vector>>, max_parts: usize) -> Vec<Vec<Vector>
             if k != i {
                 let (a, b) = (k.min(i), k.max(i));
                 costs[a][b] = match (&cl[i], &cl[k]) {
-                    (Some(x), Some(y)) => cost(x, y).map_or(f32::INFINITY, |c| c.0),
+                    (Some(x), Some(y)) => cost(x, y, any).map_or(f32::INFINITY, |c| c.0),
                     _ => f32::INFINITY,
                 };
             }
@@ -147,7 +177,7 @@ pub fn load_obj(path: &Path, max_parts: usize, max_vertices: usize) -> Result<Ob
         parts_pts.push(p.chunks_exact(3).map(|c| Vector::new(c[0], c[1], c[2])).collect());
     }
     if parts_pts.is_empty() {
-        return Err(mesh_err(path, "the file has no vertices"));
+        return Err(mesh_err(path, "the file has no vertices used by a face"));
     }
     let all = parts_pts.iter().flatten();
     let (mut lo, mut hi) = (Vector::splat(f32::INFINITY), Vector::splat(f32::NEG_INFINITY));

@@ -1,0 +1,123 @@
+//! Mesh loading: rescaling, compounds, and every kind of bad file reported by path.
+
+use sim::mesh::{load_dir, load_obj, paper_scale, MAX_AABB_VOLUME, MAX_SECOND_EDGE, MIN_EDGE};
+use sim::{BinPickingEnv, GraspEnv, SimConfig};
+use std::path::{Path, PathBuf};
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("symgrasp-mesh-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// An axis-aligned box as OBJ text. Face indices are relative (negative), so several boxes
+/// can follow each other in one file.
+fn box_obj(name: &str, lo: [f32; 3], hi: [f32; 3]) -> String {
+    let mut s = format!("o {name}\n");
+    for i in 0..8 {
+        let p = [if i & 1 == 0 { lo[0] } else { hi[0] }, if i & 2 == 0 { lo[1] } else { hi[1] }, if i & 4 == 0 { lo[2] } else { hi[2] }];
+        s += &format!("v {} {} {}\n", p[0], p[1], p[2]);
+    }
+    // Vertex k (1-based) is -(9 - k) counted from the end.
+    for [a, b, c] in [[1, 3, 4], [1, 4, 2], [5, 6, 8], [5, 8, 7], [1, 2, 6], [1, 6, 5], [3, 7, 8], [3, 8, 4], [1, 5, 7], [1, 7, 3], [2, 4, 8], [2, 8, 6]] {
+        s += &format!("f {} {} {}\n", a as i32 - 9, b as i32 - 9, c as i32 - 9);
+    }
+    s
+}
+
+fn extents(o: &sim::shape::ObjectShape) -> [f32; 3] {
+    let (lo, hi) = o.local_aabb();
+    let e = hi - lo;
+    [e.x, e.y, e.z]
+}
+
+#[test]
+fn rescaling_meets_the_paper_bounds_in_any_unit() {
+    let d = temp_dir("units");
+    // A 200 × 60 × 30 mm box written in millimetres.
+    std::fs::write(d.join("mm.obj"), box_obj("a", [0.0, 0.0, 0.0], [200.0, 60.0, 30.0])).unwrap();
+    let o = load_obj(&d.join("mm.obj"), 8, 16).unwrap();
+    let mut e = extents(&o);
+    e.sort_by(|a, b| a.total_cmp(b));
+    assert!(e[1] <= MAX_SECOND_EDGE + 1e-5 && e[0] * e[1] * e[2] <= MAX_AABB_VOLUME * 1.0001 && e[0] >= MIN_EDGE - 1e-5, "{e:?}");
+    // Proportions are kept.
+    assert!((e[2] / e[0] - 200.0 / 30.0).abs() < 1e-3);
+    // Already-fitting objects keep their size; tiny ones grow.
+    assert_eq!(paper_scale([0.05, 0.04, 0.03]), Some(1.0));
+    assert!(paper_scale([0.005, 0.004, 0.003]).unwrap() > 1.0);
+    // Centred on the bounding-box centre.
+    let (lo, hi) = o.local_aabb();
+    assert!((lo + hi).length() < 1e-5);
+}
+
+#[test]
+fn several_parts_make_a_compound_and_one_part_a_hull() {
+    let d = temp_dir("parts");
+    let two = box_obj("p0", [0.0, 0.0, 0.0], [0.02, 0.08, 0.02]) + &box_obj("p1", [0.0, 0.0, 0.02], [0.06, 0.02, 0.04]);
+    std::fs::write(d.join("l.obj"), two).unwrap();
+    let o = load_obj(&d.join("l.obj"), 8, 16).unwrap();
+    assert_eq!(o.parts.len(), 2);
+    assert!(o.parts.iter().all(|p| p.shape.as_convex_polyhedron().is_some()));
+    // Capped at one part, the two merge into their joint hull.
+    let one = load_obj(&d.join("l.obj"), 1, 64).unwrap();
+    assert_eq!(one.parts.len(), 1);
+    let e = extents(&one);
+    assert!((e[0] - 0.06).abs() < 1e-4 && (e[1] - 0.08).abs() < 1e-4 && (e[2] - 0.04).abs() < 1e-4, "{e:?}");
+}
+
+#[test]
+fn bad_meshes_are_reported_with_their_path() {
+    let d = temp_dir("bad");
+    let cases: [(&str, String, &str); 5] = [
+        ("empty.obj", String::new(), "no vertices"),
+        ("text.obj", "this is not an obj\nv 1 2\n".into(), "not a readable OBJ"),
+        ("flat.obj", "o f\nv 0 0 0\nv 0.05 0 0\nv 0 0.05 0\nv 0.05 0.05 0\nf 1 2 4\nf 1 4 3\n".into(), "flat or cannot meet"),
+        ("nan.obj", "o n\nv 0 0 0\nv nan 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 3 4\n".into(), "non-finite"),
+        (
+            "degenerate_part.obj",
+            box_obj("ok", [0.0; 3], [0.03; 3]) + "o bad\nv 0 0 0\nv 0.01 0 0\nv 0.02 0 0\nv 0.03 0 0\nf -4 -3 -2\nf -4 -2 -1\n",
+            "degenerate",
+        ),
+    ];
+    for (name, text, _) in &cases {
+        std::fs::write(d.join(name), text).unwrap();
+    }
+    std::fs::write(d.join("good.obj"), box_obj("g", [0.0; 3], [0.03, 0.04, 0.05])).unwrap();
+    for (name, _, needle) in &cases {
+        let e = load_obj(&d.join(name), 8, 16).unwrap_err().to_string();
+        assert!(e.contains(name) && e.contains(needle), "{name}: {e}");
+    }
+    let lib = load_dir(&d, 8, 16).unwrap();
+    assert_eq!(lib.objects.len(), 1, "only good.obj is usable");
+    assert_eq!(lib.skipped.len(), cases.len());
+    // A folder with nothing usable, and one with no meshes, are errors that name the folder.
+    let only_bad = temp_dir("onlybad");
+    std::fs::write(only_bad.join("x.obj"), "garbage\n").unwrap();
+    let e = load_dir(&only_bad, 8, 16).err().unwrap().to_string();
+    assert!(e.contains("no usable mesh"), "{e}");
+    let none = temp_dir("none");
+    let e = BinPickingEnv::new(SimConfig::default().with_objects(Some(none.clone()))).err().unwrap().to_string();
+    assert!(e.contains("no *.obj") && e.contains(&none.display().to_string()), "{e}");
+}
+
+/// The paper's 86 GraspNet-1B hulls (needs ../shared; skipped cleanly without it).
+#[test]
+fn graspnet_objects_load_and_drop() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/objects/graspnet1b");
+    if !dir.is_dir() {
+        eprintln!("SKIPPED: {} is absent", dir.display());
+        return;
+    }
+    let lib = load_dir(&dir, 8, 16).unwrap();
+    assert_eq!(lib.objects.len(), 86, "skipped: {:?}", lib.skipped.iter().map(|e| e.to_string()).collect::<Vec<_>>());
+    for o in &lib.objects {
+        let mut e = extents(o);
+        e.sort_by(|a, b| a.total_cmp(b));
+        assert!(e[1] <= MAX_SECOND_EDGE + 1e-4 && e[0] >= MIN_EDGE - 1e-4, "{}: {e:?}", o.name);
+        assert!(o.parts.len() <= 8);
+    }
+    let mut env = BinPickingEnv::new(SimConfig::default().with_objects(Some(dir))).unwrap();
+    let info = env.reset(2).unwrap();
+    assert!(info.objects >= 14, "{info:?}");
+}

@@ -1,0 +1,151 @@
+//! Regression tests for the two rapier defects (physics-notes §4), and grasps on known scenes.
+
+use rapier3d::prelude::*;
+use sim::config::SimConfig;
+use sim::scene::Scene;
+use sim::shape::ObjectShape;
+use sim::{BinPickingEnv, GraspAction, GraspEnv};
+use std::f32::consts::FRAC_PI_2;
+
+const GREY: [f32; 3] = [0.8, 0.8, 0.8];
+
+/// A body lying on the tray floor, started rolling at 5 cm/s, must come to rest.
+fn comes_to_rest(shape: SharedShape, lying: Rotation, radius: f32) -> (f32, f32) {
+    let cfg = SimConfig::default();
+    let mut scene = Scene::new(&cfg);
+    let obj = ObjectShape::single("probe", shape);
+    scene.add_object(&obj, Pose::from_parts(Vector::new(0.0, 0.0, radius), lying), GREY, 1, None);
+    let b = scene.objects[0].body;
+    // Rolling about the body's axis, which lies along world y: v = ω × r.
+    scene.world.bodies[b].set_linvel(Vector::new(0.05, 0.0, 0.0), true);
+    scene.world.bodies[b].set_angvel(Vector::new(0.0, 0.05 / radius, 0.0), true);
+    for _ in 0..(10 * 240) {
+        scene.step();
+    }
+    let body = &scene.world.bodies[b];
+    (body.linvel().length(), body.translation().x)
+}
+
+#[test]
+fn lying_cylinder_comes_to_rest() {
+    // parry's cylinder axis is y: identity already lies on its side along world y.
+    let (v, x) = comes_to_rest(SharedShape::cylinder(0.03, 0.02), Rotation::IDENTITY, 0.02);
+    assert!(v < 1e-3, "cylinder still moving at {v} m/s after 10 s (rapier rolling defect)");
+    assert!(x.abs() < 0.25, "cylinder rolled {x} m before stopping");
+}
+
+#[test]
+fn lying_capsule_comes_to_rest() {
+    let (v, x) = comes_to_rest(SharedShape::capsule_y(0.02, 0.015), Rotation::IDENTITY, 0.015);
+    assert!(v < 1e-3, "capsule still moving at {v} m/s after 10 s (rapier rolling defect)");
+    assert!(x.abs() < 0.25, "capsule rolled {x} m before stopping");
+}
+
+/// A cylinder dropped on the floor settles lying down; the camera must see its top at 2r.
+#[test]
+fn settled_cylinder_renders_at_its_true_height() {
+    let cfg = SimConfig::default();
+    let mut env = BinPickingEnv::new(cfg).unwrap();
+    let r = 0.025;
+    let obj = ObjectShape::single("cyl", SharedShape::cylinder(0.04, r));
+    let pose = Pose::from_parts(Vector::new(0.0, 0.0, 0.05), Rotation::from_rotation_z(0.3));
+    env.reset_with_objects(0, &[(obj, pose, GREY, None)]).unwrap();
+    let obs = env.observe();
+    let top = obs.heightmap.data.iter().zip(&obs.ids.data).filter(|(_, id)| **id == 1).map(|(h, _)| *h).fold(0.0f32, f32::max);
+    assert!((top - 2.0 * r).abs() < 1e-3, "rendered top {top}, analytic {}", 2.0 * r);
+}
+
+fn box_shape(x: f32, y: f32, z: f32) -> ObjectShape {
+    ObjectShape::single("box", SharedShape::cuboid(x / 2.0, y / 2.0, z / 2.0))
+}
+
+fn env_with(objects: &[(ObjectShape, Pose)]) -> BinPickingEnv {
+    let mut env = BinPickingEnv::new(SimConfig::default()).unwrap();
+    let placed: Vec<_> = objects.iter().map(|(o, p)| (o.clone(), *p, GREY, Some(0.1))).collect();
+    env.reset_with_objects(7, &placed).unwrap();
+    env
+}
+
+/// Pixel of a world point (nearest centre).
+fn pixel(env: &BinPickingEnv, x: f32, y: f32) -> (f32, f32) {
+    let [r, c] = env.view().world_to_pixel(x, y);
+    (r, c)
+}
+
+#[test]
+fn centred_box_is_grasped_and_removed() {
+    let mut env = env_with(&[(box_shape(0.03, 0.05, 0.04), Pose::from_translation(Vector::new(0.0, 0.0, 0.02)))]);
+    let (r, c) = pixel(&env, 0.0, 0.0);
+    let out = env.step(GraspAction { row: r, col: c, theta: 0.0 }).unwrap();
+    assert!(out.report.success, "{:?}", out.report);
+    assert_eq!(out.report.object, Some(1));
+    assert_eq!(out.reward, 1.0);
+    assert_eq!(env.objects_left(), 0);
+    assert_eq!(env.done(), Some(sim::DoneReason::TrayEmpty));
+    assert!(env.observe().heightmap.data.iter().all(|h| *h < 1e-6 || env.observe().ids.data.iter().all(|i| *i == 0)));
+}
+
+#[test]
+fn grasp_on_empty_floor_fails_and_closes_empty() {
+    let mut env = env_with(&[(box_shape(0.03, 0.05, 0.04), Pose::from_translation(Vector::new(0.08, 0.08, 0.02)))]);
+    let (r, c) = pixel(&env, -0.06, -0.06);
+    let out = env.step(GraspAction { row: r, col: c, theta: 0.0 }).unwrap();
+    assert!(!out.report.success);
+    assert!(out.report.closed_empty, "{:?}", out.report);
+    assert_eq!(out.reward, 0.0);
+    assert_eq!(env.objects_left(), 1);
+}
+
+/// θ = 0 closes along world x (image rows): a box 3 cm along x and 10 cm along y (wider than
+/// the 8.5 cm opening) is grasped at θ = 0 and cannot be at θ = π/2.
+#[test]
+fn grasp_angle_convention_is_physical() {
+    let b = box_shape(0.03, 0.10, 0.04);
+    let pose = Pose::from_translation(Vector::new(0.0, 0.0, 0.02));
+    let mut env = env_with(&[(b.clone(), pose)]);
+    let (r, c) = pixel(&env, 0.0, 0.0);
+    let across = env.step(GraspAction { row: r, col: c, theta: 0.0 }).unwrap();
+    assert!(across.report.success, "θ = 0 should close across the 3 cm side: {:?}", across.report);
+
+    let mut env = env_with(&[(b.clone(), pose)]);
+    let along = env.step(GraspAction { row: r, col: c, theta: FRAC_PI_2 }).unwrap();
+    assert!(!along.report.success, "θ = π/2 cannot close across 10 cm: {:?}", along.report);
+
+    // The same box turned by +π/2 (yaw) is grasped at θ = π/2.
+    let turned = Pose::from_parts(pose.translation, Rotation::from_rotation_z(FRAC_PI_2));
+    let mut env = env_with(&[(b, turned)]);
+    let out = env.step(GraspAction { row: r, col: c, theta: FRAC_PI_2 }).unwrap();
+    assert!(out.report.success, "{:?}", out.report);
+}
+
+#[test]
+fn bad_actions_are_refused_by_name() {
+    let mut env = env_with(&[(box_shape(0.03, 0.05, 0.04), Pose::from_translation(Vector::new(0.0, 0.0, 0.02)))]);
+    for (a, needle) in [
+        (GraspAction { row: f32::NAN, col: 60.0, theta: 0.0 }, "non-finite"),
+        (GraspAction { row: 60.0, col: 60.0, theta: f32::INFINITY }, "non-finite"),
+        (GraspAction { row: 200.0, col: 60.0, theta: 0.0 }, "outside"),
+        (GraspAction { row: 10.0, col: -3.0, theta: 0.0 }, "outside"),
+    ] {
+        let e = env.step(a).unwrap_err().to_string();
+        assert!(e.contains(needle), "{e}");
+    }
+    assert_eq!(env.attempts(), 0, "refused actions are not attempts");
+    let (r, c) = pixel(&env, 0.0, 0.0);
+    env.step(GraspAction { row: r, col: c, theta: 0.0 }).unwrap();
+    let e = env.step(GraspAction { row: r, col: c, theta: 0.0 }).unwrap_err().to_string();
+    assert!(e.contains("episode is over"), "{e}");
+}
+
+#[test]
+fn invalid_configs_are_refused_by_name() {
+    let mut c = SimConfig::default();
+    c.objects.count = 0;
+    assert!(BinPickingEnv::new(c).err().unwrap().to_string().contains("objects.count"));
+    let mut c = SimConfig::default();
+    c.camera.dropout = 1.5;
+    assert!(BinPickingEnv::new(c).err().unwrap().to_string().contains("dropout"));
+    let mut c = SimConfig::default();
+    c.physics.rate_hz = f32::NAN;
+    assert!(BinPickingEnv::new(c).err().unwrap().to_string().contains("rate_hz"));
+}
