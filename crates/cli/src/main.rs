@@ -2,8 +2,10 @@
 
 mod bench_equi;
 mod equi_check;
+mod curve;
 mod images;
 mod sim_cmd;
+mod train_cmd;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -30,6 +32,10 @@ enum Cmd {
         #[command(subcommand)]
         cmd: SimCmd,
     },
+    /// Train the SymGrasp agent (or continue a run with --resume)
+    Train(train_cmd::TrainArgs),
+    /// Evaluate a run's networks on test episodes
+    Eval(train_cmd::EvalArgs),
     /// Benchmarks (timings, not tests)
     Bench {
         #[command(subcommand)]
@@ -59,6 +65,8 @@ enum SimCmd {
 enum BenchCmd {
     /// Time representative layers and the reference q1/q2 networks
     Equi(bench_equi::Args),
+    /// Per-grasp time split of training: simulation, action selection, SGD
+    Train(train_cmd::BenchTrainArgs),
 }
 
 fn threads(flag: Option<usize>) -> Result<usize> {
@@ -82,6 +90,9 @@ fn main() -> Result<()> {
         Cmd::Equi { cmd: EquiCmd::Check { json } } => equi_check::run(json),
         Cmd::Sim { cmd: SimCmd::Render(args) } => sim_cmd::render(&args),
         Cmd::Sim { cmd: SimCmd::Heuristic(args) } => sim_cmd::heuristic(&args),
+        Cmd::Train(args) => train_cmd::train(&args),
+        Cmd::Eval(args) => train_cmd::eval(&args),
+        Cmd::Bench { cmd: BenchCmd::Train(args) } => train_cmd::bench_train(&args, t),
         Cmd::Bench { cmd: BenchCmd::Equi(args) } => bench_equi::run(&args, t),
     }
 }

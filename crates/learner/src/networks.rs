@@ -126,7 +126,8 @@ fn input_tensor(x: &Tensor, ft: &FieldType, net: &str, check: impl Fn(i64, i64) 
 // ---------------------------------------------------------------------------------------------
 
 /// q1: the equivariant residual UNet (`EquResUReg` of the original).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Q1Config {
     /// number of rotations of the group (4 in the paper)
     pub rotations: usize,
@@ -263,7 +264,8 @@ impl EquiNet for Q1Net {
 // ---------------------------------------------------------------------------------------------
 
 /// q2: the equivariant ResNet over a crop (`EquShiftQ2ResN` of the original).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Q2Config {
     /// rotations of the cyclic group: 2 × the number of grasp angles in [0, π) (paper: 16)
     pub rotations: usize,

@@ -21,7 +21,7 @@ use crate::shape::ObjectShape;
 
 /// A top-down grasp: a heightmap pixel (fractional positions allowed; integers are pixel
 /// centres) and the closing direction θ in radians (see `grid` for the convention).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct GraspAction {
     pub row: f32,
     pub col: f32,

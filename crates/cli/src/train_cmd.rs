@@ -1,0 +1,260 @@
+//! `symgrasp train`, `symgrasp eval`, `symgrasp bench train`.
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use learner::train::{evaluate, stream, RunConfig, Trainer};
+use learner::{Agent, EquiNet, LearnerConfig};
+use sim::heuristic::median;
+use std::path::{Path, PathBuf};
+use tch::Device;
+
+use crate::curve::write_curve;
+use crate::sim_cmd::{load_sim_config, SceneArgs};
+
+fn device(name: &str) -> Result<Device> {
+    Ok(match name {
+        "cpu" => Device::Cpu,
+        "cuda" => {
+            if !tch::Cuda::is_available() {
+                bail!("--device cuda: no CUDA device is available");
+            }
+            Device::Cuda(0)
+        }
+        "auto" => Device::cuda_if_available(),
+        other => bail!("--device must be cpu, cuda or auto, got {other:?}"),
+    })
+}
+
+#[derive(Args, Debug)]
+pub struct TrainArgs {
+    /// network and agent preset: fast (default) or paper
+    #[arg(long, default_value = "fast")]
+    pub preset: String,
+    /// TOML file overriding learner settings (fields of the preset)
+    #[arg(long)]
+    pub learner_config: Option<PathBuf>,
+    #[arg(long, default_value_t = 1500)]
+    pub grasps: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// run folder to create
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// continue the run in this folder from its last checkpoint
+    #[arg(long, conflicts_with_all = ["out", "preset", "learner_config"])]
+    pub resume: Option<PathBuf>,
+    /// test grasps per evaluation point (the paper's protocol: 1000)
+    #[arg(long, default_value_t = 200)]
+    pub eval_grasps: usize,
+    #[arg(long, default_value_t = 150)]
+    pub eval_every: usize,
+    #[arg(long, default_value = "auto")]
+    pub device: String,
+    #[arg(long)]
+    pub no_progress: bool,
+    #[command(flatten)]
+    pub scene: SceneArgs,
+}
+
+pub fn learner_config(preset: &str, file: Option<&Path>) -> Result<LearnerConfig> {
+    let base = LearnerConfig::preset(preset)?;
+    let Some(p) = file else { return Ok(base) };
+    // Overrides are merged field by field onto the preset.
+    let text = std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
+    let over: toml::Value = toml::from_str(&text).with_context(|| format!("{}: not TOML", p.display()))?;
+    let mut v = toml::Value::try_from(&base)?;
+    merge(&mut v, over);
+    v.try_into().with_context(|| format!("{}: not a valid learner config", p.display()))
+}
+
+fn merge(base: &mut toml::Value, over: toml::Value) {
+    match (base, over) {
+        (toml::Value::Table(b), toml::Value::Table(o)) => {
+            for (k, v) in o {
+                match b.get_mut(&k) {
+                    Some(bv) => merge(bv, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (b, o) => *b = o,
+    }
+}
+
+fn progress(total: usize, done: usize, hidden: bool) -> ProgressBar {
+    let pb = if hidden { ProgressBar::hidden() } else { ProgressBar::new(total as u64) };
+    pb.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} grasps  {msg}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    pb.set_position(done as u64);
+    pb
+}
+
+pub fn train(args: &TrainArgs) -> Result<()> {
+    let dev = device(&args.device)?;
+    let mut trainer = if let Some(run) = &args.resume {
+        Trainer::resume(run, dev)?
+    } else {
+        let out = args.out.clone().context("--out RUN is required (or --resume RUN)")?;
+        let mut learner = learner_config(&args.preset, args.learner_config.as_deref())?;
+        learner.train.grasps = args.grasps;
+        learner.train.seed = args.seed;
+        learner.train.eval_grasps = args.eval_grasps;
+        learner.train.eval_every = args.eval_every;
+        let sim = load_sim_config(&args.scene)?;
+        Trainer::create(&out, RunConfig { learner, sim }, dev)?
+    };
+    let cfg = trainer.cfg.learner.train.clone();
+    let run = trainer.run.clone();
+    eprintln!(
+        "run {}: preset {}, {} grasps, seed {}, q1 {} / q2 {} parameters, device {:?}",
+        run.display(),
+        trainer.cfg.learner.preset,
+        cfg.grasps,
+        cfg.seed,
+        trainer.agent.q1.num_params(),
+        trainer.agent.q2.num_params(),
+        dev
+    );
+    let title = format!("{} preset, seed {}", trainer.cfg.learner.preset, cfg.seed);
+    if trainer.grasps_done() == 0 && trainer.evals().is_empty() {
+        let p = trainer.evaluate(cfg.eval_grasps)?;
+        eprintln!("grasps 0 (untrained): test success {:.3}", p.test_success);
+        write_curve(&run.join("curve.png"), &title, trainer.evals())?;
+    }
+    let pb = progress(cfg.grasps, trainer.grasps_done(), args.no_progress);
+    while trainer.grasps_done() < cfg.grasps {
+        let log = trainer.step()?;
+        let done = trainer.grasps_done();
+        pb.set_position(done as u64);
+        pb.set_message(format!("train success (last 150) {:.2}  {:.0} ms/grasp", trainer.recent_success(150), log.total_ms));
+        if done % cfg.eval_every == 0 || done == cfg.grasps {
+            let p = trainer.evaluate(cfg.eval_grasps)?;
+            pb.println(format!(
+                "grasps {done}: test success {:.3}, train success (last 150) {:.3}, {:.0} s",
+                p.test_success, p.train_success_last150, p.wall_s
+            ));
+            write_curve(&run.join("curve.png"), &title, trainer.evals())?;
+        }
+        if done % cfg.checkpoint_every == 0 || done == cfg.grasps {
+            trainer.checkpoint()?;
+        }
+    }
+    pb.finish_and_clear();
+    let last = trainer.evals().last().cloned();
+    if let Some(p) = last {
+        println!(
+            "{}",
+            serde_json::json!({"run": run.display().to_string(), "grasps": p.grasps, "test_success": p.test_success,
+                "train_success_last150": p.train_success_last150, "wall_s": p.wall_s,
+                "curve": run.join("curve.png").display().to_string()})
+        );
+    }
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    /// a run folder
+    #[arg(long)]
+    pub run: PathBuf,
+    #[arg(long, default_value_t = 200)]
+    pub grasps: usize,
+    /// evaluation seed (episodes and draws)
+    #[arg(long, default_value_t = 1000)]
+    pub seed: u64,
+    /// weights to use: "latest" (the checkpoint) or a grasp count with saved models
+    #[arg(long, default_value = "latest")]
+    pub weights: String,
+    /// folder of *.obj meshes (default: the run's own objects)
+    #[arg(long)]
+    pub objects: Option<PathBuf>,
+    #[arg(long, default_value = "auto")]
+    pub device: String,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn eval(args: &EvalArgs) -> Result<()> {
+    anyhow::ensure!(args.grasps >= 1, "--grasps must be at least 1");
+    let cfg_path = args.run.join("config.toml");
+    let text = std::fs::read_to_string(&cfg_path).with_context(|| format!("{}: not a run folder", args.run.display()))?;
+    let mut cfg: RunConfig = toml::from_str(&text).with_context(|| format!("{}: invalid", cfg_path.display()))?;
+    if let Some(d) = &args.objects {
+        anyhow::ensure!(d.is_dir(), "--objects {}: not a folder", d.display());
+        cfg.sim = cfg.sim.with_objects(Some(d.clone()));
+    }
+    let view = cfg.sim.view;
+    let mut agent = Agent::new(&cfg.learner, view.pixels, view.action_border, device(&args.device)?)?;
+    let (p1, p2) = if args.weights == "latest" {
+        (args.run.join("checkpoint/q1.safetensors"), args.run.join("checkpoint/q2.safetensors"))
+    } else {
+        let g: usize = args.weights.parse().context("--weights must be 'latest' or a grasp count")?;
+        (args.run.join(format!("models/q1_{g:06}.safetensors")), args.run.join(format!("models/q2_{g:06}.safetensors")))
+    };
+    agent.q1.load(&p1)?;
+    agent.q2.load(&p2)?;
+    let mut rng = stream(args.seed, 99, 0);
+    let (succ, reward) = evaluate(&mut agent, &cfg.sim, args.grasps, args.seed, cfg.learner.agent.test_tau, &mut rng)?;
+    if args.json {
+        println!("{}", serde_json::json!({"grasps": args.grasps, "success_rate": succ, "mean_reward": reward}));
+    } else {
+        println!("{} grasps: success rate {:.3} (mean reward {:.3})", args.grasps, succ, reward);
+    }
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct BenchTrainArgs {
+    #[arg(long, default_value = "fast")]
+    pub preset: String,
+    /// grasps timed (after the warm-up)
+    #[arg(long, default_value_t = 20)]
+    pub grasps: usize,
+    #[arg(long, default_value_t = 3)]
+    pub warmup: usize,
+    #[arg(long, default_value = "auto")]
+    pub device: String,
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub scene: SceneArgs,
+}
+
+pub fn bench_train(args: &BenchTrainArgs, threads: usize) -> Result<()> {
+    let mut learner = LearnerConfig::preset(&args.preset)?;
+    // Learning from the first grasp, so every timed grasp has its SGD step.
+    learner.agent.random_grasps = 0;
+    learner.agent.training_offset = 0;
+    let sim = load_sim_config(&args.scene)?;
+    let dir = std::env::temp_dir().join(format!("symgrasp-bench-train-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut t = Trainer::create(&dir, RunConfig { learner, sim }, device(&args.device)?)?;
+    let (mut sim_ms, mut sel, mut sgd, mut tot) = (vec![], vec![], vec![], vec![]);
+    for i in 0..args.warmup + args.grasps {
+        let log = t.step()?;
+        if i >= args.warmup {
+            sim_ms.push(log.sim_ms);
+            sel.push(log.select_ms);
+            sgd.push(log.sgd_ms);
+            tot.push(log.total_ms);
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    let j = serde_json::json!({
+        "preset": args.preset, "grasps": args.grasps, "threads": threads,
+        "sim_ms": median(&sim_ms), "select_ms": median(&sel), "sgd_ms": median(&sgd), "total_ms": median(&tot),
+        "q1_params": t.agent.q1.num_params(), "q2_params": t.agent.q2.num_params(),
+    });
+    if args.json {
+        println!("{j}");
+    } else {
+        println!("{}", serde_json::to_string_pretty(&j)?);
+    }
+    Ok(())
+}

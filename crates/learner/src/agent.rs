@@ -1,0 +1,302 @@
+//! The ASR agent (original-implementation.md §3): q1 picks the pixel, q2 the angle at it.
+//! Action selection by Boltzmann draws with the action mask and the crop check; the loss
+//! L1' + L1'' + L2 (Huber) and one Adam step on both networks.
+
+use rand::Rng;
+use sim::Grid;
+use tch::{Device, Kind, Reduction, Tensor};
+
+use crate::adam::Adam;
+use crate::config::{FailureTarget, LearnerConfig, Q2Input};
+use crate::error::{LearnError, Result};
+use crate::networks::{EquiNet, Q1Net, Q2Net};
+use crate::replay::Sample;
+use equi::ConvMode;
+
+/// A chosen grasp: heightmap pixel, angle index (θ = angle·π/angles) and the values behind it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Choice {
+    pub row: usize,
+    pub col: usize,
+    pub angle: usize,
+    pub q1: f32,
+    pub q2: Vec<f32>,
+    pub random: bool,
+}
+
+/// Loss terms of one SGD step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct LossTerms {
+    pub l1: f64,
+    pub l1_boltzmann: f64,
+    pub l2: f64,
+    pub total: f64,
+    /// |q2(s, a) − r|, the original's logged TD error.
+    pub td_error: f64,
+}
+
+pub struct Agent {
+    pub cfg: LearnerConfig,
+    pub q1: Q1Net,
+    pub q2: Q2Net,
+    pub opt1: Adam,
+    pub opt2: Adam,
+    pub device: Device,
+    /// Heightmap side and action-region border (pixels).
+    pub side: usize,
+    pub border: usize,
+}
+
+/// Draws an index from unnormalised log-probabilities.
+fn draw<R: Rng>(rng: &mut R, logits: &[f64]) -> usize {
+    let m = logits.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let w: Vec<f64> = logits.iter().map(|l| (l - m).exp()).collect();
+    let total: f64 = w.iter().sum();
+    let mut u = rng.random::<f64>() * total;
+    for (i, wi) in w.iter().enumerate() {
+        if u < *wi {
+            return i;
+        }
+        u -= wi;
+    }
+    w.len() - 1
+}
+
+impl Agent {
+    pub fn new(cfg: &LearnerConfig, side: usize, border: usize, device: Device) -> Result<Agent> {
+        cfg.validate(side)?;
+        let mut q1 = Q1Net::new(&cfg.q1, device, ConvMode::Equivariant)?;
+        let mut q2 = Q2Net::new(&cfg.q2, device, ConvMode::Equivariant)?;
+        q1.set_training(true);
+        q2.set_training(true);
+        let a = &cfg.agent;
+        let opt1 = Adam::new(q1.var_store(), a.lr, a.weight_decay, a.grad_clamp);
+        let opt2 = Adam::new(q2.var_store(), a.lr, a.weight_decay, a.grad_clamp);
+        Ok(Agent { cfg: cfg.clone(), q1, q2, opt1, opt2, device, side, border })
+    }
+
+    pub fn angles(&self) -> usize {
+        self.cfg.q2.angles()
+    }
+
+    /// (B, 1, side, side) tensor of heightmaps.
+    pub fn heightmaps(&self, maps: &[&[f32]]) -> Tensor {
+        let n = self.side as i64;
+        let flat: Vec<f32> = maps.iter().flat_map(|m| m.iter().copied()).collect();
+        Tensor::from_slice(&flat).view([maps.len() as i64, 1, n, n]).to_device(self.device)
+    }
+
+    /// q1's map at heightmap resolution (B, 1, side, side).
+    pub fn q1_map(&self, hm: &Tensor) -> Result<Tensor> {
+        let d = self.cfg.q1_downsample as i64;
+        if d == 1 {
+            return Ok(self.q1.forward(hm)?);
+        }
+        let small = hm.avg_pool2d([d, d], [d, d], [0, 0], false, true, None::<i64>);
+        let q = self.q1.forward(&small)?;
+        let n = self.side as i64;
+        Ok(q.upsample_nearest2d([n, n], None, None))
+    }
+
+    /// Crops (B, 1, crop, crop) around heightmap pixels, edge-replicated; with `MinusZ` each
+    /// crop has its own reference height subtracted (the original used batch element 0's for
+    /// all; a clean port computes it per crop).
+    pub fn crops(&self, hm: &Tensor, pixels: &[(usize, usize, usize)]) -> Tensor {
+        let c = self.cfg.q2.crop as i64;
+        let h = c / 2;
+        let padded = hm.pad([h, h, h, h], "replicate", None);
+        let parts: Vec<Tensor> = pixels
+            .iter()
+            .map(|&(b, r, col)| padded.narrow(0, b as i64, 1).narrow(2, r as i64, c).narrow(3, col as i64, c))
+            .collect();
+        let crops = Tensor::cat(&parts, 0);
+        match self.cfg.agent.q2_input {
+            Q2Input::Raw => crops,
+            Q2Input::MinusZ => {
+                // z_ref = max(max(P) − 0.04, min(P) + 0.01, 0.01), P = the central 8×8.
+                let p = crops.narrow(2, h - 4, 8).narrow(3, h - 4, 8).flatten(1, 3);
+                let zmax = p.amax([1], false) - 0.04;
+                let zmin = p.amin([1], false) + 0.01;
+                let z = zmax.maximum(&zmin).clamp_min(0.01).view([-1, 1, 1, 1]);
+                crops - z
+            }
+        }
+    }
+
+    /// q2 values (N, angles) of primitive 0.
+    pub fn q2_values(&self, crops: &Tensor) -> Result<Tensor> {
+        Ok(self.q2.forward(crops)?.select(1, 0))
+    }
+
+    fn set_eval(&mut self, eval: bool) {
+        self.q1.set_training(!eval);
+        self.q2.set_training(!eval);
+    }
+
+    /// Whether the crop around a pixel has more than one pixel above 5 mm within the central
+    /// disk of diameter 16 (the original's resample check).
+    fn crop_has_object(hm: &[f32], side: usize, row: usize, col: usize) -> bool {
+        let mut n = 0;
+        for dr in -8i64..8 {
+            for dc in -8i64..8 {
+                let (fr, fc) = (dr as f32 + 0.5, dc as f32 + 0.5);
+                if fr * fr + fc * fc > 64.0 {
+                    continue;
+                }
+                let (r, c) = (row as i64 + dr, col as i64 + dc);
+                if r >= 0 && c >= 0 && (r as usize) < side && (c as usize) < side && hm[r as usize * side + c as usize] > 0.005 {
+                    n += 1;
+                }
+            }
+        }
+        n > 1
+    }
+
+    /// Chooses a grasp for one heightmap. `random`: uniform over the mask (any action pixel if
+    /// it is empty) and a uniform angle; else Boltzmann draws at temperature `tau`.
+    pub fn select<R: Rng>(&mut self, heightmap: &[f32], mask: &Grid<bool>, tau: f64, random: bool, rng: &mut R) -> Result<Choice> {
+        let n = self.side;
+        if heightmap.len() != n * n || mask.rows != n || mask.cols != n {
+            return Err(LearnError::Config(format!("heightmap/mask must be {n}×{n}")));
+        }
+        if heightmap.iter().any(|v| !v.is_finite()) {
+            return Err(LearnError::Config("heightmap holds NaN or infinite values".into()));
+        }
+        let region: Vec<(usize, usize)> = (self.border..n - self.border)
+            .flat_map(|r| (self.border..n - self.border).map(move |c| (r, c)))
+            .collect();
+        let masked: Vec<(usize, usize)> = region.iter().copied().filter(|&(r, c)| mask[(r, c)]).collect();
+        let candidates = if masked.is_empty() { &region } else { &masked };
+        let angles = self.angles();
+        if random {
+            let (row, col) = candidates[rng.random_range(0..candidates.len())];
+            return Ok(Choice { row, col, angle: rng.random_range(0..angles), q1: f32::NAN, q2: vec![], random: true });
+        }
+        self.set_eval(true);
+        let out = tch::no_grad(|| -> Result<(Vec<f32>, Tensor)> {
+            let hm = self.heightmaps(&[heightmap]);
+            let q = self.q1_map(&hm)?.view([-1]).to_kind(Kind::Float).to_device(Device::Cpu);
+            Ok((Vec::<f32>::try_from(&q).map_err(LearnError::Torch)?, hm))
+        });
+        let (q1, hm) = match out {
+            Ok(v) => v,
+            Err(e) => {
+                self.set_eval(false);
+                return Err(e);
+            }
+        };
+        let logits: Vec<f64> = candidates.iter().map(|&(r, c)| q1[r * n + c] as f64 / tau).collect();
+        let mut pick = candidates[draw(rng, &logits)];
+        if self.cfg.agent.crop_check {
+            for _ in 0..10 {
+                if Self::crop_has_object(heightmap, n, pick.0, pick.1) {
+                    break;
+                }
+                pick = candidates[draw(rng, &logits)];
+            }
+        }
+        let q2 = tch::no_grad(|| -> Result<Vec<f32>> {
+            let crop = self.crops(&hm, &[(0, pick.0, pick.1)]);
+            let v = self.q2_values(&crop)?.view([-1]).to_kind(Kind::Float).to_device(Device::Cpu);
+            Ok(Vec::<f32>::try_from(&v).map_err(LearnError::Torch)?)
+        });
+        self.set_eval(false);
+        let q2 = q2?;
+        let angle = draw(rng, &q2.iter().map(|v| *v as f64 / tau).collect::<Vec<_>>());
+        Ok(Choice { row: pick.0, col: pick.1, angle, q1: q1[pick.0 * n + pick.1], q2, random: false })
+    }
+
+    /// The loss of a batch (with gradients attached) and its terms.
+    pub fn loss<R: Rng>(&self, batch: &[Sample], rng: &mut R) -> Result<(Tensor, LossTerms)> {
+        let n = self.side;
+        let b = batch.len();
+        let maps: Vec<&[f32]> = batch.iter().map(|s| s.heightmap.as_slice()).collect();
+        let hm = self.heightmaps(&maps);
+        let q1 = self.q1_map(&hm)?.view([b as i64, (n * n) as i64]);
+        let idx: Vec<i64> = batch.iter().map(|s| (s.row * n + s.col) as i64).collect();
+        let idx_t = Tensor::from_slice(&idx).to_device(self.device).view([-1, 1]);
+        let q1_pred = q1.gather(1, &idx_t, false).view([-1]);
+        let pix: Vec<(usize, usize, usize)> = batch.iter().enumerate().map(|(i, s)| (i, s.row, s.col)).collect();
+        let q2_all = self.q2_values(&self.crops(&hm, &pix))?; // (B, angles)
+        let ang: Vec<i64> = batch.iter().map(|s| s.angle as i64).collect();
+        let ang_t = Tensor::from_slice(&ang).to_device(self.device).view([-1, 1]);
+        let q2_pred = q2_all.gather(1, &ang_t, false).view([-1]);
+        let rewards: Vec<f32> = batch.iter().map(|s| s.reward).collect();
+        let r = Tensor::from_slice(&rewards).to_device(self.device);
+        let huber = |a: &Tensor, t: &Tensor| a.smooth_l1_loss(t, Reduction::Mean, 1.0);
+
+        let l2 = huber(&q2_pred, &r);
+        // L1': successes towards r; failures towards the best other angle of the current q2.
+        let success: Vec<bool> = rewards.iter().map(|&v| v > 0.0).collect();
+        let target = match self.cfg.agent.failure_target {
+            FailureTarget::Reward => r.shallow_clone(),
+            FailureTarget::CorrectedQ2 => {
+                let other = q2_all.detach().scatter_value(1, &ang_t, 0.0).amax([1], false).clamp(0.0, 1.0);
+                let succ_t = Tensor::from_slice(&success).to_device(self.device);
+                r.where_self(&succ_t, &other)
+            }
+        };
+        let mut l1 = Tensor::zeros([], (Kind::Float, self.device));
+        for want in [true, false] {
+            let sel: Vec<i64> = (0..b).filter(|&i| success[i] == want).map(|i| i as i64).collect();
+            if !sel.is_empty() {
+                let s = Tensor::from_slice(&sel).to_device(self.device);
+                l1 = l1 + huber(&q1_pred.index_select(0, &s), &target.index_select(0, &s));
+            }
+        }
+        // L1'': q1 at k pixels drawn from softmax(q1) over the action region, towards max q2 there.
+        let k = self.cfg.agent.boltzmann_pixels;
+        let mut lb = Tensor::zeros([], (Kind::Float, self.device));
+        if k > 0 {
+            let region: Vec<usize> = (self.border..n - self.border)
+                .flat_map(|r| (self.border..n - self.border).map(move |c| r * n + c))
+                .collect();
+            let reg_t = Tensor::from_slice(&region.iter().map(|&i| i as i64).collect::<Vec<_>>()).to_device(self.device);
+            let q_reg = q1.index_select(1, &reg_t); // (B, R)
+            let probs = q_reg.detach().softmax(1, Kind::Double).to_device(Device::Cpu);
+            let mut picks = Vec::with_capacity(b * k);
+            let mut flat = Vec::with_capacity(b * k);
+            for i in 0..b {
+                let p = Vec::<f64>::try_from(&probs.get(i as i64)).map_err(LearnError::Torch)?;
+                let mut logp: Vec<f64> = p.iter().map(|v| v.max(1e-300).ln()).collect();
+                for _ in 0..k.min(region.len()) {
+                    let j = draw(rng, &logp);
+                    logp[j] = f64::NEG_INFINITY; // without replacement
+                    let px = region[j];
+                    picks.push((i, px / n, px % n));
+                    flat.push((i * region.len() + j) as i64);
+                }
+            }
+            let targets = tch::no_grad(|| -> Result<Tensor> {
+                Ok(self.q2_values(&self.crops(&hm, &picks))?.amax([1], false).clamp(0.0, 1.0))
+            })?;
+            let flat_t = Tensor::from_slice(&flat).to_device(self.device);
+            let pred = q_reg.view([-1]).index_select(0, &flat_t).clamp(0.0, 1.0);
+            lb = huber(&pred, &targets);
+        }
+        let total = &l1 + &lb + &l2;
+        let td = (q2_pred.detach() - &r).abs().mean(Kind::Float).double_value(&[]);
+        let terms = LossTerms {
+            l1: l1.double_value(&[]),
+            l1_boltzmann: lb.double_value(&[]),
+            l2: l2.double_value(&[]),
+            total: total.double_value(&[]),
+            td_error: td,
+        };
+        Ok((total, terms))
+    }
+
+    /// One SGD step on a batch: loss, backward, clamp, Adam on both networks.
+    pub fn sgd_step<R: Rng>(&mut self, batch: &[Sample], rng: &mut R) -> Result<LossTerms> {
+        self.opt1.zero_grad();
+        self.opt2.zero_grad();
+        let (loss, terms) = self.loss(batch, rng)?;
+        if !terms.total.is_finite() {
+            return Err(LearnError::Config(format!("the loss became {} (diverged)", terms.total)));
+        }
+        loss.backward();
+        self.opt1.step();
+        self.opt2.step();
+        Ok(terms)
+    }
+}

@@ -1,0 +1,185 @@
+//! The learner's settings: networks, agent and training, with the two presets.
+//! Every switch of the paper's method is here, so each ablation is a config change.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{LearnError, Result};
+use crate::networks::{Q1Config, Q2Config};
+
+/// q1's target on failures (L1').
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FailureTarget {
+    /// max over the other angles of the current q2 at the failed pixel (the paper).
+    CorrectedQ2,
+    /// the reward itself (the "no opt" ablation).
+    Reward,
+}
+
+/// What q2 sees.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Q2Input {
+    /// the crop minus a reference height from its centre (the paper)
+    MinusZ,
+    /// the raw crop
+    Raw,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum Exploration {
+    /// Boltzmann draws at the training temperature (the paper).
+    Boltzmann,
+    /// ε-greedy with ε linear from `start` to `end` over `over` grasps.
+    EpsilonGreedy { start: f64, end: f64, over: usize },
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AgentConfig {
+    pub train_tau: f64,
+    pub test_tau: f64,
+    /// Uniformly random actions (from the mask) for the first grasps.
+    pub random_grasps: usize,
+    /// SGD starts once this many grasps are done.
+    pub training_offset: usize,
+    pub exploration: Exploration,
+    pub lr: f64,
+    pub weight_decay: f64,
+    pub grad_clamp: f64,
+    pub batch: usize,
+    pub sgd_steps_per_grasp: usize,
+    pub buffer: usize,
+    /// With a failed newest grasp, this many batch slots take the newest entries.
+    pub prioritise_failures: usize,
+    /// Augmented copies stored per grasp (0: the grasp itself).
+    pub augment_copies: usize,
+    pub augment_rotate: bool,
+    pub augment_flip: bool,
+    pub augment_translation_std: f32,
+    pub failure_target: FailureTarget,
+    /// k of L1'' (pixels drawn from softmax(q1) per sample, q1 trained towards max q2 there); 0 = off.
+    pub boltzmann_pixels: usize,
+    pub q2_input: Q2Input,
+    /// Redraw a pixel (≤ 10 times) whose crop has almost nothing in its centre.
+    pub crop_check: bool,
+}
+
+impl Default for AgentConfig {
+    fn default() -> Self {
+        AgentConfig {
+            train_tau: 0.01,
+            test_tau: 0.002,
+            random_grasps: 20,
+            training_offset: 20,
+            exploration: Exploration::Boltzmann,
+            lr: 1e-4,
+            weight_decay: 1e-5,
+            grad_clamp: 1.0,
+            batch: 8,
+            sgd_steps_per_grasp: 1,
+            buffer: 100_000,
+            prioritise_failures: 4,
+            augment_copies: 8,
+            augment_rotate: true,
+            augment_flip: true,
+            augment_translation_std: 4.8,
+            failure_target: FailureTarget::CorrectedQ2,
+            boltzmann_pixels: 10,
+            q2_input: Q2Input::MinusZ,
+            crop_check: true,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    pub grasps: usize,
+    pub eval_every: usize,
+    pub eval_grasps: usize,
+    pub checkpoint_every: usize,
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig { grasps: 1500, eval_every: 150, eval_grasps: 200, checkpoint_every: 50, seed: 0 }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LearnerConfig {
+    pub preset: String,
+    pub q1: Q1Config,
+    /// q1 runs on the heightmap average-pooled by this factor; its map is scaled back up.
+    pub q1_downsample: usize,
+    pub q2: Q2Config,
+    #[serde(default)]
+    pub agent: AgentConfig,
+    #[serde(default)]
+    pub train: TrainConfig,
+}
+
+impl LearnerConfig {
+    /// The exact networks of the original (sections 2.1–2.3).
+    pub fn paper() -> Self {
+        LearnerConfig {
+            preset: "paper".into(),
+            q1: Q1Config::paper(),
+            q1_downsample: 1,
+            q2: Q2Config::paper(),
+            agent: AgentConfig::default(),
+            train: TrainConfig::default(),
+        }
+    }
+
+    /// The default: the same architecture, narrower, with q1 at half resolution; sized by
+    /// measurement (see the README) to keep the paper's sample efficiency at a fraction of
+    /// the compute.
+    pub fn fast() -> Self {
+        LearnerConfig {
+            preset: "fast".into(),
+            q1: Q1Config { rotations: 4, flip: true, fields: vec![2, 4, 8, 8], kernel: 3 },
+            q1_downsample: 2,
+            q2: Q2Config { rotations: 16, fields: vec![2, 4, 8, 8], first_kernel: 7, block_kernel: 5, crop: 32, primitives: 1 },
+            agent: AgentConfig::default(),
+            train: TrainConfig::default(),
+        }
+    }
+
+    pub fn preset(name: &str) -> Result<Self> {
+        match name {
+            "fast" => Ok(Self::fast()),
+            "paper" => Ok(Self::paper()),
+            other => Err(LearnError::Config(format!("unknown preset {other:?} (fast, paper)"))),
+        }
+    }
+
+    pub fn validate(&self, heightmap_side: usize) -> Result<()> {
+        let bad = |m: String| Err(LearnError::Config(m));
+        let a = &self.agent;
+        if !(a.train_tau > 0.0 && a.test_tau > 0.0) {
+            return bad("agent: temperatures must be > 0".into());
+        }
+        if a.batch == 0 || a.buffer == 0 || !(a.lr > 0.0) {
+            return bad("agent: batch, buffer and lr must be > 0".into());
+        }
+        if self.q1_downsample == 0 || heightmap_side % (self.q1_downsample << (self.q1.fields.len())) != 0 {
+            return bad(format!(
+                "q1: the {heightmap_side}-px heightmap / downsample {} must be divisible by 2^{}",
+                self.q1_downsample,
+                self.q1.fields.len()
+            ));
+        }
+        if self.q2.crop % 2 != 0 || self.q2.crop > heightmap_side {
+            return bad(format!("q2.crop {} must be even and at most the heightmap side", self.q2.crop));
+        }
+        if self.train.eval_every == 0 || self.train.checkpoint_every == 0 {
+            return bad("train: eval_every and checkpoint_every must be ≥ 1".into());
+        }
+        Ok(())
+    }
+}

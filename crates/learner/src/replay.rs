@@ -1,0 +1,170 @@
+//! The replay buffer (original-implementation.md §3.5–3.6).
+//!
+//! Each real grasp is kept once (its heightmap and action) together with the augmentations
+//! drawn for it; every (grasp, augmentation) pair is one buffer entry, exactly as if the
+//! augmented copies were stored, at 1/8 of the memory. Entries leave FIFO at `capacity`.
+//! Sampling is uniform with replacement; with failure prioritising, when the newest grasp
+//! failed, the last `k` samples of a batch are replaced by the `k` newest entries.
+
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+
+use crate::augment::Augment;
+
+/// One real grasp as it happened.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Grasp {
+    /// Heightmap (side × side), metres above the floor.
+    pub heightmap: Vec<f32>,
+    pub side: usize,
+    /// Heightmap pixel of the grasp and its angle index (θ = index·π/angles).
+    pub row: usize,
+    pub col: usize,
+    pub angle: usize,
+    pub reward: f32,
+}
+
+/// A sampled training example: a grasp seen through one augmentation.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sample {
+    pub heightmap: Vec<f32>,
+    pub row: usize,
+    pub col: usize,
+    pub angle: usize,
+    pub reward: f32,
+}
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct ReplayBuffer {
+    pub capacity: usize,
+    /// Real grasps, oldest first; `first_id` is the id of grasps[0].
+    grasps: VecDeque<Grasp>,
+    first_id: u64,
+    /// (grasp id, augmentation), oldest first.
+    entries: VecDeque<(u64, Augment)>,
+}
+
+impl ReplayBuffer {
+    pub fn new(capacity: usize) -> Self {
+        ReplayBuffer { capacity: capacity.max(1), ..Default::default() }
+    }
+
+    pub fn len(&self) -> usize {
+        self.entries.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
+    pub fn grasps(&self) -> usize {
+        self.grasps.len()
+    }
+
+    /// Stores a grasp with its augmentations (an empty list stores the grasp itself once).
+    pub fn push(&mut self, grasp: Grasp, augments: &[Augment]) {
+        let id = self.first_id + self.grasps.len() as u64;
+        self.grasps.push_back(grasp);
+        if augments.is_empty() {
+            self.entries.push_back((id, Augment::IDENTITY));
+        }
+        for a in augments {
+            self.entries.push_back((id, *a));
+        }
+        while self.entries.len() > self.capacity {
+            self.entries.pop_front();
+        }
+        // Drop grasps no entry refers to any more.
+        let oldest = self.entries.front().map_or(id + 1, |e| e.0);
+        while self.first_id < oldest && !self.grasps.is_empty() {
+            self.grasps.pop_front();
+            self.first_id += 1;
+        }
+    }
+
+    fn materialise(&self, entry: (u64, Augment), angles: usize) -> Sample {
+        let g = &self.grasps[(entry.0 - self.first_id) as usize];
+        let a = entry.1;
+        let (r, c) = a.map_point(g.side, g.row as f32, g.col as f32);
+        let clamp = |v: f32| (v.round().max(0.0) as usize).min(g.side - 1);
+        Sample { heightmap: a.apply(&g.heightmap, g.side), row: clamp(r), col: clamp(c), angle: a.map_angle(g.angle, angles), reward: g.reward }
+    }
+
+    /// A batch of `size` samples; see the module note for `prioritise_failures`.
+    pub fn sample<R: Rng>(&self, rng: &mut R, size: usize, prioritise_failures: usize, angles: usize) -> Vec<Sample> {
+        assert!(!self.is_empty(), "sampling an empty buffer");
+        let n = self.entries.len();
+        let mut idx: Vec<usize> = (0..size).map(|_| rng.random_range(0..n)).collect();
+        let newest_failed = self.grasps.back().is_some_and(|g| g.reward <= 0.0);
+        if newest_failed && prioritise_failures > 0 {
+            let k = prioritise_failures.min(size).min(n);
+            for j in 0..k {
+                idx[size - k + j] = n - k + j;
+            }
+        }
+        idx.into_iter().map(|i| self.materialise(self.entries[i], angles)).collect()
+    }
+}
+
+impl ReplayBuffer {
+    /// Everything in named tensors, for a checkpoint.
+    pub fn to_tensors(&self) -> Vec<(String, tch::Tensor)> {
+        use tch::Tensor;
+        let side = self.grasps.front().map_or(0, |g| g.side) as i64;
+        let maps: Vec<f32> = self.grasps.iter().flat_map(|g| g.heightmap.iter().copied()).collect();
+        let g = self.grasps.len() as i64;
+        let ints: Vec<i64> = self.grasps.iter().flat_map(|g| [g.row as i64, g.col as i64, g.angle as i64, g.side as i64]).collect();
+        let rewards: Vec<f32> = self.grasps.iter().map(|g| g.reward).collect();
+        let ids: Vec<i64> = self.entries.iter().map(|e| e.0 as i64).collect();
+        let aug: Vec<f32> = self.entries.iter().flat_map(|e| [e.1.rot16 as f32, e.1.t_row, e.1.t_col, e.1.flip as u8 as f32]).collect();
+        vec![
+            ("heightmaps".into(), Tensor::from_slice(&maps).view([g, side, side])),
+            ("grasp_ints".into(), Tensor::from_slice(&ints).view([g, 4])),
+            ("rewards".into(), Tensor::from_slice(&rewards)),
+            ("entry_ids".into(), Tensor::from_slice(&ids)),
+            ("entry_augments".into(), Tensor::from_slice(&aug).view([-1, 4])),
+            ("meta".into(), Tensor::from_slice(&[self.capacity as i64, self.first_id as i64])),
+        ]
+    }
+
+    pub fn from_tensors(named: &[(String, tch::Tensor)]) -> std::result::Result<Self, String> {
+        let get = |k: &str| named.iter().find(|(n, _)| n == k).map(|(_, t)| t).ok_or_else(|| format!("buffer: no '{k}'"));
+        let vec_f = |t: &tch::Tensor| Vec::<f32>::try_from(&t.flatten(0, -1)).map_err(|e| e.to_string());
+        let vec_i = |t: &tch::Tensor| Vec::<i64>::try_from(&t.flatten(0, -1)).map_err(|e| e.to_string());
+        let meta = vec_i(get("meta")?)?;
+        let ints = vec_i(get("grasp_ints")?)?;
+        let rewards = vec_f(get("rewards")?)?;
+        let maps = vec_f(get("heightmaps")?)?;
+        let ids = vec_i(get("entry_ids")?)?;
+        let aug = vec_f(get("entry_augments")?)?;
+        if meta.len() != 2 || ints.len() != rewards.len() * 4 || aug.len() != ids.len() * 4 {
+            return Err("buffer: inconsistent sizes".into());
+        }
+        let mut buf = ReplayBuffer { capacity: meta[0].max(1) as usize, first_id: meta[1] as u64, ..Default::default() };
+        let mut offset = 0;
+        for (i, r) in rewards.iter().enumerate() {
+            let side = ints[i * 4 + 3] as usize;
+            let end = offset + side * side;
+            if end > maps.len() {
+                return Err("buffer: heightmaps truncated".into());
+            }
+            buf.grasps.push_back(Grasp {
+                heightmap: maps[offset..end].to_vec(),
+                side,
+                row: ints[i * 4] as usize,
+                col: ints[i * 4 + 1] as usize,
+                angle: ints[i * 4 + 2] as usize,
+                reward: *r,
+            });
+            offset = end;
+        }
+        for (i, id) in ids.iter().enumerate() {
+            let a = &aug[i * 4..i * 4 + 4];
+            let id = *id as u64;
+            if id < buf.first_id || id >= buf.first_id + buf.grasps.len() as u64 {
+                return Err("buffer: an entry refers to a missing grasp".into());
+            }
+            buf.entries.push_back((id, Augment { rot16: a[0] as u8, t_row: a[1], t_col: a[2], flip: a[3] != 0.0 }));
+        }
+        Ok(buf)
+    }
+}

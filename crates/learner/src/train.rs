@@ -1,0 +1,384 @@
+//! Training runs: the grasp loop, evaluation points, the run folder and resume.
+//!
+//! RUN/ holds `config.toml` (learner + simulator settings), `metrics.jsonl` (one line per
+//! evaluation point), `grasps.jsonl` (one line per training grasp), `checkpoint/` (weights,
+//! optimiser moments, replay buffer, counters; replaced atomically) and `models/` (weights at
+//! every evaluation point). Every random draw is a function of (seed, counter), so a resumed
+//! run continues with the same random streams it would have had; the episode that was under
+//! way is rebuilt by replaying its recorded actions in the deterministic simulator.
+
+use rand::rngs::StdRng;
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+use sim::{BinPickingEnv, GraspAction, GraspEnv, SimConfig};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use tch::Device;
+
+use crate::agent::{Agent, Choice, LossTerms};
+use crate::augment::sample_augment;
+use crate::config::{Exploration, LearnerConfig};
+use crate::error::{LearnError, Result};
+use crate::networks::EquiNet;
+use crate::replay::{Grasp, ReplayBuffer};
+
+/// Everything that defines a run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    pub learner: LearnerConfig,
+    pub sim: SimConfig,
+}
+
+/// One evaluation point of the learning curve.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalPoint {
+    pub grasps: usize,
+    /// Fraction of successful test grasps at τ_test.
+    pub test_success: f64,
+    pub test_reward: f64,
+    pub eval_grasps: usize,
+    /// Success over the last 150 training grasps (fewer at the start).
+    pub train_success_last150: f64,
+    pub wall_s: f64,
+}
+
+/// One line of `grasps.jsonl`.
+#[derive(Clone, Debug, Serialize)]
+pub struct GraspLog {
+    pub grasp: usize,
+    pub episode: u64,
+    pub reward: f32,
+    pub success: bool,
+    pub collision: bool,
+    pub row: usize,
+    pub col: usize,
+    pub angle: usize,
+    pub random: bool,
+    pub q1: Option<f32>,
+    pub q2: Option<f32>,
+    pub loss: Option<LossTerms>,
+    pub sim_ms: f64,
+    pub select_ms: f64,
+    pub sgd_ms: f64,
+    pub total_ms: f64,
+}
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+struct TrainState {
+    grasps_done: usize,
+    episode: u64,
+    episode_actions: Vec<GraspAction>,
+    rewards: Vec<f32>,
+    wall_s: f64,
+    evals: Vec<EvalPoint>,
+}
+
+/// A random stream for one purpose and counter: resumable without saving RNG state.
+pub fn stream(seed: u64, purpose: u64, counter: u64) -> StdRng {
+    // SplitMix64-style mixing of the three numbers into one seed.
+    let mut z = seed ^ purpose.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ counter.wrapping_mul(0xD1B5_4A32_D192_ED03);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    StdRng::seed_from_u64(z ^ (z >> 31))
+}
+
+const TRAIN_EPISODES: u64 = 1;
+const EVAL_EPISODES: u64 = 2;
+const GRASP_DRAWS: u64 = 3;
+const EVAL_DRAWS: u64 = 4;
+
+fn episode_seed(seed: u64, purpose: u64, k: u64) -> u64 {
+    use rand::RngCore;
+    stream(seed, purpose, k).next_u64()
+}
+
+pub struct Trainer {
+    pub run: PathBuf,
+    pub cfg: RunConfig,
+    pub agent: Agent,
+    buffer: ReplayBuffer,
+    env: BinPickingEnv,
+    state: TrainState,
+}
+
+fn run_err(path: &Path, e: impl std::fmt::Display) -> LearnError {
+    LearnError::Run(format!("{}: {e}", path.display()))
+}
+
+fn append_line(path: &Path, line: &str) -> Result<()> {
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(|e| run_err(path, e))?;
+    writeln!(f, "{line}").map_err(|e| run_err(path, e))
+}
+
+/// Keeps the first `keep` lines of a file (used on resume to drop lines after the checkpoint).
+fn truncate_lines(path: &Path, keep: usize) -> Result<()> {
+    if !path.exists() {
+        return Ok(());
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| run_err(path, e))?;
+    let kept: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).take(keep).collect();
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, kept.iter().map(|l| format!("{l}\n")).collect::<String>()).map_err(|e| run_err(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| run_err(path, e))
+}
+
+impl Trainer {
+    /// Starts a new run in an empty or absent folder.
+    pub fn create(run: &Path, cfg: RunConfig, device: Device) -> Result<Trainer> {
+        if run.exists() && std::fs::read_dir(run).map_err(|e| run_err(run, e))?.next().is_some() {
+            return Err(run_err(run, "exists and is not empty (use --resume to continue it)"));
+        }
+        std::fs::create_dir_all(run.join("models")).map_err(|e| run_err(run, e))?;
+        let text = toml::to_string(&cfg).map_err(|e| LearnError::Config(e.to_string()))?;
+        std::fs::write(run.join("config.toml"), text).map_err(|e| run_err(run, e))?;
+        tch::manual_seed(cfg.learner.train.seed as i64);
+        let mut t = Self::build(run, cfg, device)?;
+        t.start_episode()?;
+        Ok(t)
+    }
+
+    fn build(run: &Path, cfg: RunConfig, device: Device) -> Result<Trainer> {
+        let env = BinPickingEnv::new(cfg.sim.clone())?;
+        let view = *env.view();
+        let agent = Agent::new(&cfg.learner, view.pixels, view.action_border, device)?;
+        let buffer = ReplayBuffer::new(cfg.learner.agent.buffer);
+        Ok(Trainer { run: run.to_path_buf(), cfg, agent, buffer, env, state: TrainState::default() })
+    }
+
+    /// Continues a run from its last checkpoint.
+    pub fn resume(run: &Path, device: Device) -> Result<Trainer> {
+        let cfg_path = run.join("config.toml");
+        let text = std::fs::read_to_string(&cfg_path).map_err(|e| run_err(&cfg_path, e))?;
+        let cfg: RunConfig = toml::from_str(&text).map_err(|e| run_err(&cfg_path, e))?;
+        let mut t = Self::build(run, cfg, device)?;
+        let mut ck = run.join("checkpoint");
+        if !ck.join("state.json").exists() && run.join("checkpoint.old/state.json").exists() {
+            ck = run.join("checkpoint.old"); // a crash between the two renames of a checkpoint
+        }
+        if !ck.join("state.json").exists() {
+            // Killed before the first checkpoint: start over from the beginning.
+            truncate_lines(&run.join("grasps.jsonl"), 0)?;
+            truncate_lines(&run.join("metrics.jsonl"), 0)?;
+            tch::manual_seed(t.cfg.learner.train.seed as i64);
+            let mut fresh = Self::build(run, t.cfg.clone(), device)?;
+            fresh.start_episode()?;
+            return Ok(fresh);
+        }
+        let st_path = ck.join("state.json");
+        let st_text = std::fs::read_to_string(&st_path).map_err(|e| run_err(&st_path, e))?;
+        t.state = serde_json::from_str(&st_text).map_err(|e| run_err(&st_path, format!("corrupt: {e}")))?;
+        t.agent.q1.load(&ck.join("q1.safetensors"))?;
+        t.agent.q2.load(&ck.join("q2.safetensors"))?;
+        t.agent.opt1.load(&ck.join("opt1.safetensors"))?;
+        t.agent.opt2.load(&ck.join("opt2.safetensors"))?;
+        let bpath = ck.join("buffer.safetensors");
+        let named = tch::Tensor::read_safetensors(&bpath).map_err(|e| run_err(&bpath, e))?;
+        t.buffer = ReplayBuffer::from_tensors(&named).map_err(|e| run_err(&bpath, e))?;
+        truncate_lines(&run.join("grasps.jsonl"), t.state.grasps_done)?;
+        truncate_lines(&run.join("metrics.jsonl"), t.state.evals.len())?;
+        // Rebuild the episode under way.
+        let seed = episode_seed(t.cfg.learner.train.seed, TRAIN_EPISODES, t.state.episode);
+        t.env.reset(seed)?;
+        for a in t.state.episode_actions.clone() {
+            t.env.step(a)?;
+        }
+        Ok(t)
+    }
+
+    pub fn grasps_done(&self) -> usize {
+        self.state.grasps_done
+    }
+    pub fn evals(&self) -> &[EvalPoint] {
+        &self.state.evals
+    }
+    pub fn wall_s(&self) -> f64 {
+        self.state.wall_s
+    }
+
+    fn start_episode(&mut self) -> Result<()> {
+        let seed = episode_seed(self.cfg.learner.train.seed, TRAIN_EPISODES, self.state.episode);
+        self.env.reset(seed)?;
+        self.state.episode_actions.clear();
+        Ok(())
+    }
+
+    fn explore(&self, rng: &mut StdRng) -> bool {
+        use rand::Rng;
+        let a = &self.cfg.learner.agent;
+        let g = self.state.grasps_done;
+        if g < a.random_grasps {
+            return true;
+        }
+        match a.exploration {
+            Exploration::Boltzmann => false,
+            Exploration::EpsilonGreedy { start, end, over } => {
+                let f = (g as f64 / over.max(1) as f64).min(1.0);
+                rng.random::<f64>() < start + (end - start) * f
+            }
+        }
+    }
+
+    /// One training grasp: select, execute, store with augmentations, SGD.
+    pub fn step(&mut self) -> Result<GraspLog> {
+        let t0 = Instant::now();
+        let a = self.cfg.learner.agent.clone();
+        let seed = self.cfg.learner.train.seed;
+        let g = self.state.grasps_done;
+        let mut rng = stream(seed, GRASP_DRAWS, g as u64);
+        let mut sim_ms = 0.0;
+        if self.env.done().is_some() {
+            let ts = Instant::now();
+            self.state.episode += 1;
+            self.start_episode()?;
+            sim_ms += ts.elapsed().as_secs_f64() * 1e3;
+        }
+        let tsel = Instant::now();
+        let heightmap = self.env.observe().heightmap.data.clone();
+        let mask = self.env.action_mask();
+        let explore = self.explore(&mut rng);
+        let greedy_eps = matches!(a.exploration, Exploration::EpsilonGreedy { .. });
+        // ε-greedy agents act greedily when not exploring: a near-zero temperature.
+        let tau = if greedy_eps { 1e-6 } else { a.train_tau };
+        let choice: Choice = self.agent.select(&heightmap, &mask, tau, explore, &mut rng)?;
+        let select_ms = tsel.elapsed().as_secs_f64() * 1e3;
+
+        let angles = self.agent.angles();
+        let action = GraspAction {
+            row: choice.row as f32,
+            col: choice.col as f32,
+            theta: choice.angle as f32 * std::f32::consts::PI / angles as f32,
+        };
+        let tsim = Instant::now();
+        let out = self.env.step(action)?;
+        sim_ms += tsim.elapsed().as_secs_f64() * 1e3;
+        self.state.episode_actions.push(action);
+
+        let tsgd = Instant::now();
+        let side = self.agent.side;
+        let augments: Vec<_> = (0..a.augment_copies)
+            .map(|_| sample_augment(&mut rng, side, self.agent.border, choice.row, choice.col, a.augment_translation_std, a.augment_rotate, a.augment_flip))
+            .collect();
+        self.buffer.push(Grasp { heightmap, side, row: choice.row, col: choice.col, angle: choice.angle, reward: out.reward }, &augments);
+        let mut loss = None;
+        if g + 1 > a.training_offset {
+            for _ in 0..a.sgd_steps_per_grasp {
+                let batch = self.buffer.sample(&mut rng, a.batch, a.prioritise_failures, angles);
+                loss = Some(self.agent.sgd_step(&batch, &mut rng)?);
+            }
+        }
+        let sgd_ms = tsgd.elapsed().as_secs_f64() * 1e3;
+
+        self.state.rewards.push(out.reward);
+        self.state.grasps_done += 1;
+        let total_ms = t0.elapsed().as_secs_f64() * 1e3;
+        self.state.wall_s += total_ms / 1e3;
+        let log = GraspLog {
+            grasp: g,
+            episode: self.state.episode,
+            reward: out.reward,
+            success: out.report.success,
+            collision: out.report.collision,
+            row: choice.row,
+            col: choice.col,
+            angle: choice.angle,
+            random: choice.random,
+            q1: (!choice.random).then_some(choice.q1),
+            q2: choice.q2.get(choice.angle).copied(),
+            loss,
+            sim_ms,
+            select_ms,
+            sgd_ms,
+            total_ms,
+        };
+        append_line(&self.run.join("grasps.jsonl"), &serde_json::to_string(&log).expect("serialisable"))?;
+        Ok(log)
+    }
+
+    /// Success over the last `n` training grasps.
+    pub fn recent_success(&self, n: usize) -> f64 {
+        let r = &self.state.rewards;
+        let tail = &r[r.len().saturating_sub(n)..];
+        if tail.is_empty() {
+            0.0
+        } else {
+            tail.iter().filter(|v| **v > 0.0).count() as f64 / tail.len() as f64
+        }
+    }
+
+    /// Evaluates the current networks, records the point in metrics.jsonl and saves the weights.
+    pub fn evaluate(&mut self, grasps: usize) -> Result<EvalPoint> {
+        let t0 = Instant::now();
+        let cfg = self.cfg.clone();
+        let mut rng = stream(cfg.learner.train.seed, EVAL_DRAWS, self.state.grasps_done as u64);
+        let (succ, reward) = evaluate(&mut self.agent, &cfg.sim, grasps, cfg.learner.train.seed, cfg.learner.agent.test_tau, &mut rng)?;
+        self.state.wall_s += t0.elapsed().as_secs_f64();
+        let p = EvalPoint {
+            grasps: self.state.grasps_done,
+            test_success: succ,
+            test_reward: reward,
+            eval_grasps: grasps,
+            train_success_last150: self.recent_success(150),
+            wall_s: self.state.wall_s,
+        };
+        append_line(&self.run.join("metrics.jsonl"), &serde_json::to_string(&p).expect("serialisable"))?;
+        let m = self.run.join("models");
+        self.agent.q1.save(&m.join(format!("q1_{:06}.safetensors", p.grasps)))?;
+        self.agent.q2.save(&m.join(format!("q2_{:06}.safetensors", p.grasps)))?;
+        self.state.evals.push(p.clone());
+        Ok(p)
+    }
+
+    /// Writes the checkpoint: into checkpoint.tmp, then swapped in by renames, so a kill at
+    /// any moment leaves a complete checkpoint behind.
+    pub fn checkpoint(&self) -> Result<()> {
+        let tmp = self.run.join("checkpoint.tmp");
+        let _ = std::fs::remove_dir_all(&tmp);
+        std::fs::create_dir_all(&tmp).map_err(|e| run_err(&tmp, e))?;
+        self.agent.q1.save(&tmp.join("q1.safetensors"))?;
+        self.agent.q2.save(&tmp.join("q2.safetensors"))?;
+        self.agent.opt1.save(&tmp.join("opt1.safetensors"))?;
+        self.agent.opt2.save(&tmp.join("opt2.safetensors"))?;
+        let bpath = tmp.join("buffer.safetensors");
+        tch::Tensor::write_safetensors(&self.buffer.to_tensors(), &bpath).map_err(|e| run_err(&bpath, e))?;
+        let st = serde_json::to_string(&self.state).expect("serialisable");
+        std::fs::write(tmp.join("state.json"), st).map_err(|e| run_err(&tmp, e))?;
+        let live = self.run.join("checkpoint");
+        let old = self.run.join("checkpoint.old");
+        let _ = std::fs::remove_dir_all(&old);
+        if live.exists() {
+            std::fs::rename(&live, &old).map_err(|e| run_err(&live, e))?;
+        }
+        std::fs::rename(&tmp, &live).map_err(|e| run_err(&live, e))?;
+        let _ = std::fs::remove_dir_all(&old);
+        Ok(())
+    }
+}
+
+/// Test-time performance: `grasps` grasps at temperature `tau` over fresh evaluation episodes
+/// (the same episodes every time for a given seed). Returns (success rate, mean reward).
+pub fn evaluate(agent: &mut Agent, sim: &SimConfig, grasps: usize, seed: u64, tau: f64, rng: &mut StdRng) -> Result<(f64, f64)> {
+    let mut env = BinPickingEnv::new(sim.clone())?;
+    let angles = agent.angles();
+    let (mut succ, mut reward) = (0usize, 0.0f64);
+    let mut episode = 0u64;
+    env.reset(episode_seed(seed, EVAL_EPISODES, episode))?;
+    for _ in 0..grasps {
+        if env.done().is_some() {
+            episode += 1;
+            env.reset(episode_seed(seed, EVAL_EPISODES, episode))?;
+        }
+        let hm = env.observe().heightmap.data.clone();
+        let mask = env.action_mask();
+        let c = agent.select(&hm, &mask, tau, false, rng)?;
+        let out = env.step(GraspAction {
+            row: c.row as f32,
+            col: c.col as f32,
+            theta: c.angle as f32 * std::f32::consts::PI / angles as f32,
+        })?;
+        succ += out.report.success as usize;
+        reward += out.reward as f64;
+    }
+    Ok((succ as f64 / grasps.max(1) as f64, reward / grasps.max(1) as f64))
+}
