@@ -14,6 +14,13 @@ pub struct SceneArgs {
     /// episode seed
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    #[command(flatten)]
+    pub world: WorldArgs,
+}
+
+/// Which objects and simulator settings.
+#[derive(Args, Clone, Debug)]
+pub struct WorldArgs {
     /// folder of *.obj meshes (default: built-in procedural objects)
     #[arg(long)]
     pub objects: Option<PathBuf>,
@@ -42,7 +49,7 @@ pub struct HeuristicArgs {
 }
 
 /// The simulator config from the defaults, an optional TOML file and the --objects flag.
-pub fn load_sim_config(args: &SceneArgs) -> Result<SimConfig> {
+pub fn load_sim_config(args: &WorldArgs) -> Result<SimConfig> {
     let mut cfg = match &args.sim_config {
         Some(p) => {
             let text = std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
@@ -60,7 +67,7 @@ pub fn load_sim_config(args: &SceneArgs) -> Result<SimConfig> {
 
 /// Builds the environment and reports meshes that were skipped.
 pub fn make_env(args: &SceneArgs) -> Result<BinPickingEnv> {
-    let env = BinPickingEnv::new(load_sim_config(args)?)?;
+    let env = BinPickingEnv::new(load_sim_config(&args.world)?)?;
     for e in &env.skipped_meshes {
         eprintln!("warning: skipped {e}");
     }

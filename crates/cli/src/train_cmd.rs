@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use tch::Device;
 
 use crate::curve::write_curve;
-use crate::sim_cmd::{load_sim_config, SceneArgs};
+use crate::sim_cmd::{load_sim_config, WorldArgs};
 
 fn device(name: &str) -> Result<Device> {
     Ok(match name {
@@ -38,7 +38,7 @@ pub struct TrainArgs {
     pub grasps: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// run folder to create
+    /// run folder to create (default: runs/<preset>-seed<S>-<unix time>)
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// continue the run in this folder from its last checkpoint
@@ -54,7 +54,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub no_progress: bool,
     #[command(flatten)]
-    pub scene: SceneArgs,
+    pub world: WorldArgs,
 }
 
 pub fn learner_config(preset: &str, file: Option<&Path>) -> Result<LearnerConfig> {
@@ -100,13 +100,16 @@ pub fn train(args: &TrainArgs) -> Result<()> {
     let mut trainer = if let Some(run) = &args.resume {
         Trainer::resume(run, dev)?
     } else {
-        let out = args.out.clone().context("--out RUN is required (or --resume RUN)")?;
+        let out = args.out.clone().unwrap_or_else(|| {
+            let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+            PathBuf::from(format!("runs/{}-seed{}-{t}", args.preset, args.seed))
+        });
         let mut learner = learner_config(&args.preset, args.learner_config.as_deref())?;
         learner.train.grasps = args.grasps;
         learner.train.seed = args.seed;
         learner.train.eval_grasps = args.eval_grasps;
         learner.train.eval_every = args.eval_every;
-        let sim = load_sim_config(&args.scene)?;
+        let sim = load_sim_config(&args.world)?;
         Trainer::create(&out, RunConfig { learner, sim }, dev)?
     };
     let cfg = trainer.cfg.learner.train.clone();
@@ -135,10 +138,15 @@ pub fn train(args: &TrainArgs) -> Result<()> {
         pb.set_message(format!("train success (last 150) {:.2}  {:.0} ms/grasp", trainer.recent_success(150), log.total_ms));
         if done % cfg.eval_every == 0 || done == cfg.grasps {
             let p = trainer.evaluate(cfg.eval_grasps)?;
-            pb.println(format!(
+            let line = format!(
                 "grasps {done}: test success {:.3}, train success (last 150) {:.3}, {:.0} s",
                 p.test_success, p.train_success_last150, p.wall_s
-            ));
+            );
+            if pb.is_hidden() {
+                eprintln!("{line}");
+            } else {
+                pb.println(line);
+            }
             write_curve(&run.join("curve.png"), &title, trainer.evals())?;
         }
         if done % cfg.checkpoint_every == 0 || done == cfg.grasps {
@@ -223,7 +231,7 @@ pub struct BenchTrainArgs {
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
-    pub scene: SceneArgs,
+    pub world: WorldArgs,
 }
 
 pub fn bench_train(args: &BenchTrainArgs, threads: usize) -> Result<()> {
@@ -231,7 +239,7 @@ pub fn bench_train(args: &BenchTrainArgs, threads: usize) -> Result<()> {
     // Learning from the first grasp, so every timed grasp has its SGD step.
     learner.agent.random_grasps = 0;
     learner.agent.training_offset = 0;
-    let sim = load_sim_config(&args.scene)?;
+    let sim = load_sim_config(&args.world)?;
     let dir = std::env::temp_dir().join(format!("symgrasp-bench-train-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let mut t = Trainer::create(&dir, RunConfig { learner, sim }, device(&args.device)?)?;

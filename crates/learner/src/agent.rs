@@ -67,6 +67,17 @@ impl Agent {
         cfg.validate(side)?;
         let mut q1 = Q1Net::new(&cfg.q1, device, ConvMode::Equivariant)?;
         let mut q2 = Q2Net::new(&cfg.q2, device, ConvMode::Equivariant)?;
+        // The output layers start small, so both networks start near Q = 0.5 everywhere (a
+        // uniform Boltzmann policy) instead of saturated sigmoids whose gradients vanish.
+        for (vs, head) in [(q1.var_store(), "head2."), (q2.var_store(), "head.")] {
+            tch::no_grad(|| {
+                for (name, mut t) in vs.variables() {
+                    if name.starts_with(head) {
+                        let _ = t.g_mul_scalar_(cfg.head_init_scale);
+                    }
+                }
+            });
+        }
         q1.set_training(true);
         q2.set_training(true);
         let a = &cfg.agent;
@@ -89,8 +100,9 @@ impl Agent {
     /// q1's map at heightmap resolution (B, 1, side, side).
     pub fn q1_map(&self, hm: &Tensor) -> Result<Tensor> {
         let d = self.cfg.q1_downsample as i64;
+        let hm = hm * self.cfg.input_scale;
         if d == 1 {
-            return Ok(self.q1.forward(hm)?);
+            return Ok(self.q1.forward(&hm)?);
         }
         let small = hm.avg_pool2d([d, d], [d, d], [0, 0], false, true, None::<i64>);
         let q = self.q1.forward(&small)?;
@@ -125,7 +137,7 @@ impl Agent {
 
     /// q2 values (N, angles) of primitive 0.
     pub fn q2_values(&self, crops: &Tensor) -> Result<Tensor> {
-        Ok(self.q2.forward(crops)?.select(1, 0))
+        Ok(self.q2.forward(&(crops * self.cfg.input_scale))?.select(1, 0))
     }
 
     fn set_eval(&mut self, eval: bool) {

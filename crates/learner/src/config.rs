@@ -117,10 +117,21 @@ pub struct LearnerConfig {
     /// q1 runs on the heightmap average-pooled by this factor; its map is scaled back up.
     pub q1_downsample: usize,
     pub q2: Q2Config,
+    /// Heights are multiplied by this before entering the networks (1 = metres, as the
+    /// original). Small networks learn far faster on inputs of order one.
+    #[serde(default = "one")]
+    pub input_scale: f64,
+    /// The initial weights of both output layers are multiplied by this.
+    #[serde(default = "one")]
+    pub head_init_scale: f64,
     #[serde(default)]
     pub agent: AgentConfig,
     #[serde(default)]
     pub train: TrainConfig,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 impl LearnerConfig {
@@ -131,6 +142,8 @@ impl LearnerConfig {
             q1: Q1Config::paper(),
             q1_downsample: 1,
             q2: Q2Config::paper(),
+            input_scale: 1.0,
+            head_init_scale: 1.0,
             agent: AgentConfig::default(),
             train: TrainConfig::default(),
         }
@@ -145,6 +158,8 @@ impl LearnerConfig {
             q1: Q1Config { rotations: 4, flip: true, fields: vec![2, 4, 8, 8], kernel: 3 },
             q1_downsample: 2,
             q2: Q2Config { rotations: 16, fields: vec![2, 4, 8, 8], first_kernel: 7, block_kernel: 5, crop: 32, primitives: 1 },
+            input_scale: 20.0,
+            head_init_scale: 0.05,
             agent: AgentConfig::default(),
             train: TrainConfig::default(),
         }

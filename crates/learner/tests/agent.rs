@@ -1,0 +1,309 @@
+//! The agent: loss targets, crops, augmentation consistency, selection, and the equivariance
+//! of the whole q1/q2 pipeline.
+
+use learner::augment::{sample_augment, Augment};
+use learner::config::{FailureTarget, LearnerConfig};
+use learner::replay::{Grasp, ReplayBuffer, Sample};
+use learner::{Agent, Q1Config, Q2Config};
+use rand::SeedableRng;
+use sim::Grid;
+use tch::{Device, Kind, Reduction, Tensor};
+
+/// A small agent over `side`×`side` heightmaps, so that exact checks stay cheap.
+fn tiny(side: usize, border: usize, k: usize) -> Agent {
+    tch::manual_seed(3);
+    let mut cfg = LearnerConfig::fast();
+    cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3 };
+    cfg.q1_downsample = 1;
+    cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1 };
+    cfg.agent.boltzmann_pixels = k;
+    Agent::new(&cfg, side, border, Device::Cpu).unwrap()
+}
+
+fn random_map(side: usize, seed: u64) -> Vec<f32> {
+    use rand::Rng;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    // Smooth blobs so that crops have structure.
+    let blobs: Vec<(f32, f32, f32)> = (0..6).map(|_| (rng.random_range(0.0..side as f32), rng.random_range(0.0..side as f32), rng.random_range(0.01..0.05))).collect();
+    (0..side * side)
+        .map(|i| {
+            let (r, c) = ((i / side) as f32, (i % side) as f32);
+            blobs.iter().map(|(br, bc, h)| h * (-((r - br).powi(2) + (c - bc).powi(2)) / 20.0).exp()).sum()
+        })
+        .collect()
+}
+
+fn huber(a: f64, b: f64) -> f64 {
+    let d = (a - b).abs();
+    if d < 1.0 { 0.5 * d * d } else { d - 0.5 }
+}
+
+fn values(t: &Tensor) -> Vec<f64> {
+    Vec::<f64>::try_from(&t.to_kind(Kind::Double).flatten(0, -1)).unwrap()
+}
+
+/// L2 and L1' recomputed by hand from the networks' outputs: successes pull q1 to r, failures
+/// to the best *other* angle of q2 (clamped), each outcome averaged on its own, then summed.
+#[test]
+fn loss_terms_match_hand_computation() {
+    let side = 32;
+    let agent = tiny(side, 8, 0);
+    let batch: Vec<Sample> = (0..4)
+        .map(|i| Sample { heightmap: random_map(side, i), row: 10 + i as usize * 3, col: 20 - i as usize * 2, angle: (i as usize * 3) % 8, reward: if i % 2 == 0 { 1.0 } else { 0.0 } })
+        .collect();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(0);
+    let (_, terms) = agent.loss(&batch, &mut rng).unwrap();
+    let (mut l2, mut succ, mut fail) = (0.0, vec![], vec![]);
+    for s in &batch {
+        let hm = agent.heightmaps(&[s.heightmap.as_slice()]);
+        let q1 = values(&agent.q1_map(&hm).unwrap())[s.row * side + s.col];
+        let q2 = values(&agent.q2_values(&agent.crops(&hm, &[(0, s.row, s.col)])).unwrap());
+        l2 += huber(q2[s.angle], s.reward as f64) / batch.len() as f64;
+        if s.reward > 0.0 {
+            succ.push(huber(q1, 1.0));
+        } else {
+            let other = q2.iter().enumerate().filter(|(j, _)| *j != s.angle).map(|(_, v)| *v).fold(0.0, f64::max).clamp(0.0, 1.0);
+            fail.push(huber(q1, other));
+        }
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let l1 = mean(&succ) + mean(&fail);
+    assert!((terms.l2 - l2).abs() < 1e-6, "L2 {} vs {}", terms.l2, l2);
+    assert!((terms.l1 - l1).abs() < 1e-6, "L1' {} vs {}", terms.l1, l1);
+    assert_eq!(terms.l1_boltzmann, 0.0);
+    assert!((terms.total - (l1 + l2)).abs() < 1e-6);
+
+    // The "reward" ablation: failures regress q1 towards 0.
+    let mut cfg = agent.cfg.clone();
+    cfg.agent.failure_target = FailureTarget::Reward;
+    let mut a2 = tiny(side, 8, 0);
+    a2.cfg = cfg;
+    let (_, t2) = a2.loss(&batch, &mut rng).unwrap();
+    let fail0: Vec<f64> = batch
+        .iter()
+        .filter(|s| s.reward == 0.0)
+        .map(|s| {
+            let hm = a2.heightmaps(&[s.heightmap.as_slice()]);
+            huber(values(&a2.q1_map(&hm).unwrap())[s.row * side + s.col], 0.0)
+        })
+        .collect();
+    assert!((t2.l1 - (mean(&succ) + mean(&fail0))).abs() < 1e-6);
+}
+
+/// L1'' with k = every pixel of the action region: the draw without replacement takes them
+/// all, so the term is the mean Huber loss between q1 and max_θ q2 over the whole region.
+#[test]
+fn boltzmann_term_over_the_whole_region() {
+    let (side, border) = (16, 4);
+    let region = (side - 2 * border) * (side - 2 * border);
+    let agent = tiny(side, border, region);
+    let s = Sample { heightmap: random_map(side, 9), row: 8, col: 8, angle: 2, reward: 0.0 };
+    let mut rng = rand::rngs::StdRng::seed_from_u64(1);
+    let (_, terms) = agent.loss(std::slice::from_ref(&s), &mut rng).unwrap();
+    let hm = agent.heightmaps(&[s.heightmap.as_slice()]);
+    let q1 = values(&agent.q1_map(&hm).unwrap());
+    let mut total = 0.0;
+    for r in border..side - border {
+        for c in border..side - border {
+            let q2 = values(&agent.q2_values(&agent.crops(&hm, &[(0, r, c)])).unwrap());
+            let target = q2.iter().copied().fold(f64::NEG_INFINITY, f64::max).clamp(0.0, 1.0);
+            total += huber(q1[r * side + c].clamp(0.0, 1.0), target);
+        }
+    }
+    let expect = total / region as f64;
+    assert!((terms.l1_boltzmann - expect).abs() < 1e-6, "{} vs {}", terms.l1_boltzmann, expect);
+}
+
+#[test]
+fn crops_replicate_edges_and_subtract_the_reference_height() {
+    let side = 32;
+    let mut agent = tiny(side, 8, 0);
+    let map = random_map(side, 4);
+    let hm = agent.heightmaps(&[map.as_slice()]);
+    agent.cfg.agent.q2_input = learner::config::Q2Input::Raw;
+    let crop = values(&agent.crops(&hm, &[(0, 2, 30)]));
+    let c = 16usize;
+    for i in 0..c {
+        for j in 0..c {
+            // The grasp pixel is at crop index (8, 8); outside the map the edge repeats.
+            let r = (2 + i).saturating_sub(8).min(side - 1);
+            let col = (30 + j).saturating_sub(8).min(side - 1);
+            assert_eq!(crop[i * c + j] as f32, map[r * side + col], "crop ({i},{j})");
+        }
+    }
+    agent.cfg.agent.q2_input = learner::config::Q2Input::MinusZ;
+    let shifted = values(&agent.crops(&hm, &[(0, 16, 16)]));
+    let raw: Vec<f32> = (0..c * c).map(|k| map[(8 + k / c) * side + 8 + k % c]).collect();
+    let centre: Vec<f32> = (4..12).flat_map(|i| (4..12).map(move |j| (i, j))).map(|(i, j)| raw[i * c + j]).collect();
+    let (mx, mn) = (centre.iter().copied().fold(f32::MIN, f32::max), centre.iter().copied().fold(f32::MAX, f32::min));
+    let z = (mx - 0.04).max(mn + 0.01).max(0.01);
+    for k in 0..c * c {
+        assert!((shifted[k] as f32 - (raw[k] - z)).abs() < 1e-6);
+    }
+}
+
+/// An augmented grasp lands on the same object point at the matching angle: with a known
+/// elongated ridge, the mapped pixel keeps its height and the mapped angle keeps its angle to
+/// the ridge's axis.
+#[test]
+fn augmentation_moves_image_and_action_together() {
+    let n = 128;
+    let ridge_angle = 0.5f32; // ridge direction in (row, col) coordinates
+    let (ca, sa) = (ridge_angle.cos(), ridge_angle.sin());
+    let map: Vec<f32> = (0..n * n)
+        .map(|i| {
+            let (r, c) = ((i / n) as f32 - 60.0, (i % n) as f32 - 66.0);
+            let along = r * ca + c * sa;
+            let across = -r * sa + c * ca;
+            if along.abs() < 18.0 && across.abs() < 5.0 { 0.03 + 0.0005 * along } else { 0.0 }
+        })
+        .collect();
+    let (row, col, angle) = (62usize, 67usize, 3usize);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+    for _ in 0..40 {
+        let a = sample_augment(&mut rng, n, 16, row, col, 4.8, true, true);
+        let out = a.apply(&map, n);
+        let (r2, c2) = a.map_point(n, row as f32, col as f32);
+        let (r2, c2) = (r2.round() as usize, c2.round() as usize);
+        assert!((16..112).contains(&r2) && (16..112).contains(&c2), "{a:?} left the action region");
+        assert!((out[r2 * n + c2] - map[row * n + col]).abs() < 0.0015, "{a:?}: height moved");
+        // Ridge direction in the augmented image by PCA of its pixels.
+        let px: Vec<(f32, f32)> = (0..n * n).filter(|&i| out[i] > 0.0).map(|i| ((i / n) as f32, (i % n) as f32)).collect();
+        let k = px.len() as f32;
+        let (mr, mc) = px.iter().fold((0.0, 0.0), |(x, y), (r, c)| (x + r / k, y + c / k));
+        let (mut srr, mut scc, mut src) = (0.0, 0.0, 0.0);
+        for (r, c) in &px {
+            srr += (r - mr).powi(2);
+            scc += (c - mc).powi(2);
+            src += (r - mr) * (c - mc);
+        }
+        let axis = 0.5 * (2.0 * src).atan2(srr - scc);
+        let pi = std::f32::consts::PI;
+        let rel = |theta: f32, axis: f32| (theta - axis).rem_euclid(pi);
+        // A mirror reverses angles, so the relative angle changes sign with it.
+        let before = rel(angle as f32 * pi / 8.0, ridge_angle);
+        let before = if a.flip { (pi - before).rem_euclid(pi) } else { before };
+        let after = rel(a.map_angle(angle, 8) as f32 * pi / 8.0, axis);
+        let d = (before - after).abs().min(pi - (before - after).abs());
+        assert!(d < 0.08, "{a:?}: grasp-to-ridge angle {before} became {after}");
+    }
+    // A quarter turn without shift is exactly torch's rot90 (row→col) and shifts angles by 4.
+    let a = Augment { rot16: 4, t_row: 0.0, t_col: 0.0, flip: false };
+    let t = Tensor::from_slice(&map).view([n as i64, n as i64]);
+    let rot = Vec::<f32>::try_from(&t.rot90(1, [0, 1]).flatten(0, -1)).unwrap();
+    assert_eq!(a.apply(&map, n), rot);
+    assert_eq!(a.map_angle(3, 8), 7);
+    assert_eq!(Augment { rot16: 0, t_row: 0.0, t_col: 0.0, flip: true }.map_angle(3, 8), 5);
+}
+
+/// The buffer keeps each grasp once with its augmentations, FIFO, and puts the newest entries
+/// into the batch after a failure.
+#[test]
+fn replay_prioritises_the_newest_failure() {
+    let side = 16;
+    let mut buf = ReplayBuffer::new(20);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(2);
+    for g in 0..5 {
+        let augs: Vec<Augment> = (0..8).map(|k| Augment { rot16: k as u8 * 2, t_row: 0.0, t_col: 0.0, flip: false }).collect();
+        buf.push(Grasp { heightmap: vec![g as f32; side * side], side, row: 8, col: 8, angle: 1, reward: if g == 4 { 0.0 } else { 1.0 } }, &augs);
+    }
+    assert_eq!(buf.len(), 20, "capacity");
+    assert_eq!(buf.grasps(), 3, "grasps no entry refers to are dropped");
+    let batch = buf.sample(&mut rng, 8, 4, 8);
+    let centre = side * side / 2 + side / 2;
+    for s in &batch[4..] {
+        assert_eq!(s.heightmap[centre], 4.0, "the newest (failed) grasp fills the last 4 slots");
+        assert_eq!(s.reward, 0.0);
+    }
+    // Round trip through tensors (checkpoints).
+    let back = ReplayBuffer::from_tensors(&buf.to_tensors()).unwrap();
+    let mut r1 = rand::rngs::StdRng::seed_from_u64(7);
+    let mut r2 = rand::rngs::StdRng::seed_from_u64(7);
+    assert_eq!(buf.sample(&mut r1, 8, 4, 8), back.sample(&mut r2, 8, 4, 8));
+}
+
+#[test]
+fn selection_respects_the_mask_and_refuses_bad_input() {
+    let side = 32;
+    let mut agent = tiny(side, 8, 0);
+    let map = random_map(side, 1);
+    let mut mask = Grid::filled(side, side, false);
+    for (r, c) in [(10, 10), (12, 20), (20, 14)] {
+        mask[(r, c)] = true;
+    }
+    let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+    for random in [true, false] {
+        for _ in 0..20 {
+            let ch = agent.select(&map, &mask, 0.01, random, &mut rng).unwrap();
+            assert!(mask[(ch.row, ch.col)], "({}, {}) outside the mask", ch.row, ch.col);
+            assert!(ch.angle < 8);
+        }
+    }
+    let mut bad = map.clone();
+    bad[5] = f32::NAN;
+    assert!(agent.select(&bad, &mask, 0.01, false, &mut rng).unwrap_err().to_string().contains("NaN"));
+    assert!(agent.select(&map[..100], &mask, 0.01, false, &mut rng).is_err());
+}
+
+/// The whole pipeline is equivariant: a heightmap turned by 90° gives the turned q1 map, and
+/// q2 at the turned pixel gives the same values shifted by 4 angles (π/2).
+#[test]
+fn rotated_scene_rotates_q1_and_shifts_q2() {
+    for downsample in [1, 2] {
+        let side = 32;
+        tch::manual_seed(8);
+        let mut cfg = LearnerConfig::fast();
+        cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3 };
+        cfg.q1_downsample = downsample;
+        cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1 };
+        let agent = Agent::new(&cfg, side, 8, Device::Cpu).unwrap();
+        let map = random_map(side, 6);
+        let hm = agent.heightmaps(&[map.as_slice()]);
+        let turned = hm.rot90(1, [2, 3]);
+        let a = agent.q1_map(&turned).unwrap();
+        let b = agent.q1_map(&hm).unwrap().rot90(1, [2, 3]);
+        let err = (&a - &b).abs().max().double_value(&[]);
+        assert!(err < 1e-5, "q1 (downsample {downsample}) rotation error {err}");
+        // Pixel (r, c) goes to (side−1−c, r) under rot90 (row→col).
+        let (r, c) = (12usize, 19usize);
+        let q = values(&agent.q2_values(&agent.crops(&hm, &[(0, r, c)])).unwrap());
+        let q_turned = values(&agent.q2_values(&agent.crops(&turned, &[(0, side - 1 - c, r)])).unwrap());
+        for i in 0..8 {
+            // Crops are centred between pixels (index crop/2), so the turned crop is off by one
+            // pixel: the check is approximate on the smooth test map.
+            assert!((q_turned[(i + 4) % 8] - q[i]).abs() < 2e-2, "q2 angle {i}: {} vs {}", q_turned[(i + 4) % 8], q[i]);
+        }
+    }
+}
+
+#[test]
+fn huber_matches_torch() {
+    let a = Tensor::from_slice(&[0.2f32, 1.9]);
+    let b = Tensor::from_slice(&[0.0f32, 0.0]);
+    let t = a.smooth_l1_loss(&b, Reduction::Mean, 1.0).double_value(&[]);
+    assert!((t - (huber(0.2, 0.0) + huber(1.9, 0.0)) / 2.0).abs() < 1e-6);
+}
+
+/// SGD fits a fixed batch: the loss falls and q2 moves towards each sample's reward.
+#[test]
+fn sgd_fits_a_fixed_batch() {
+    let side = 32;
+    let mut agent = tiny(side, 8, 0);
+    agent.opt1.lr = 1e-3;
+    agent.opt2.lr = 1e-3;
+    let batch: Vec<Sample> = (0..6)
+        .map(|i| Sample { heightmap: random_map(side, 20 + i), row: 12 + i as usize, col: 14, angle: i as usize % 8, reward: if i % 2 == 0 { 1.0 } else { 0.0 } })
+        .collect();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(0);
+    let first = agent.loss(&batch, &mut rng).unwrap().1;
+    for _ in 0..150 {
+        agent.sgd_step(&batch, &mut rng).unwrap();
+    }
+    let last = agent.loss(&batch, &mut rng).unwrap().1;
+    assert!(last.l2 < 0.25 * first.l2 && last.total < first.total, "loss {first:?} -> {last:?}");
+    for s in &batch {
+        let hm = agent.heightmaps(&[s.heightmap.as_slice()]);
+        let q2 = values(&agent.q2_values(&agent.crops(&hm, &[(0, s.row, s.col)])).unwrap());
+        assert!((q2[s.angle] - s.reward as f64).abs() < 0.3, "q2 {} for reward {}", q2[s.angle], s.reward);
+    }
+}

@@ -1,0 +1,131 @@
+//! Training end to end: a short smoke run, the checkpoint round trip, and resume after a kill.
+
+use learner::train::{RunConfig, Trainer};
+use learner::{EquiNet, LearnerConfig, Q1Config, Q2Config};
+use sim::SimConfig;
+use std::path::PathBuf;
+use tch::Device;
+
+fn tiny_run(grasps: usize) -> RunConfig {
+    let mut l = LearnerConfig::fast();
+    l.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 1, 1, 1], kernel: 3 };
+    l.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 32, primitives: 1 };
+    l.agent.random_grasps = 3;
+    l.agent.training_offset = 3;
+    l.agent.boltzmann_pixels = 2;
+    l.train.grasps = grasps;
+    l.train.seed = 5;
+    let mut s = SimConfig::default();
+    s.objects.count = 6;
+    RunConfig { learner: l, sim: s }
+}
+
+fn dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("symgrasp-train-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn lines(p: &std::path::Path) -> usize {
+    std::fs::read_to_string(p).map(|t| t.lines().filter(|l| !l.trim().is_empty()).count()).unwrap_or(0)
+}
+
+#[test]
+fn smoke_training_writes_its_run_folder() {
+    let run = dir("smoke");
+    let mut t = Trainer::create(&run, tiny_run(10), Device::Cpu).unwrap();
+    let p0 = t.evaluate(5).unwrap();
+    assert_eq!(p0.grasps, 0);
+    let mut losses = 0;
+    for _ in 0..10 {
+        let log = t.step().unwrap();
+        if let Some(l) = log.loss {
+            assert!(l.total.is_finite() && l.total >= 0.0);
+            losses += 1;
+        }
+        assert!(log.total_ms > 0.0);
+    }
+    assert_eq!(losses, 7, "SGD from grasp 4 on");
+    let p = t.evaluate(5).unwrap();
+    assert!((0.0..=1.0).contains(&p.test_success));
+    t.checkpoint().unwrap();
+    assert_eq!(lines(&run.join("grasps.jsonl")), 10);
+    assert_eq!(lines(&run.join("metrics.jsonl")), 2);
+    for f in ["config.toml", "checkpoint/q1.safetensors", "checkpoint/buffer.safetensors", "checkpoint/state.json", "models/q1_000010.safetensors"] {
+        assert!(run.join(f).exists(), "{f} missing");
+    }
+    // A second run may not overwrite the first.
+    assert!(Trainer::create(&run, tiny_run(10), Device::Cpu).err().unwrap().to_string().contains("not empty"));
+    let _ = std::fs::remove_dir_all(&run);
+}
+
+/// Checkpoint, then "kill" (drop the trainer after more grasps than were checkpointed),
+/// resume: weights, optimiser, buffer, counters and the episode under way come back, the
+/// logs are cut back to the checkpoint, and training continues to the end.
+#[test]
+fn resume_after_a_kill_loses_nothing_saved() {
+    let run = dir("resume");
+    let mut t = Trainer::create(&run, tiny_run(14), Device::Cpu).unwrap();
+    for _ in 0..8 {
+        t.step().unwrap();
+    }
+    t.evaluate(3).unwrap();
+    t.checkpoint().unwrap();
+    let w1: Vec<f32> = {
+        let v = t.agent.q1.var_store().variables();
+        let mut names: Vec<_> = v.keys().cloned().collect();
+        names.sort();
+        names.iter().flat_map(|n| Vec::<f32>::try_from(&v[n].flatten(0, -1)).unwrap()).collect()
+    };
+    let opt_step = t.agent.opt1.step;
+    for _ in 0..3 {
+        t.step().unwrap(); // these grasps are lost by the kill
+    }
+    drop(t);
+    assert_eq!(lines(&run.join("grasps.jsonl")), 11);
+    let mut r = Trainer::resume(&run, Device::Cpu).unwrap();
+    assert_eq!(r.grasps_done(), 8);
+    assert_eq!(lines(&run.join("grasps.jsonl")), 8, "log cut back to the checkpoint");
+    assert_eq!(r.evals().len(), 1);
+    assert_eq!(r.agent.opt1.step, opt_step);
+    let w2: Vec<f32> = {
+        let v = r.agent.q1.var_store().variables();
+        let mut names: Vec<_> = v.keys().cloned().collect();
+        names.sort();
+        names.iter().flat_map(|n| Vec::<f32>::try_from(&v[n].flatten(0, -1)).unwrap()).collect()
+    };
+    assert_eq!(w1, w2, "weights restored");
+    // Two resumes from the same checkpoint make the same next grasp.
+    let a = r.step().unwrap();
+    drop(r);
+    let mut r = Trainer::resume(&run, Device::Cpu).unwrap();
+    let b = r.step().unwrap();
+    assert_eq!((a.row, a.col, a.angle, a.reward, a.episode), (b.row, b.col, b.angle, b.reward, b.episode));
+    while r.grasps_done() < 14 {
+        r.step().unwrap();
+    }
+    r.checkpoint().unwrap();
+    assert_eq!(lines(&run.join("grasps.jsonl")), 14);
+    let _ = std::fs::remove_dir_all(&run);
+}
+
+#[test]
+fn damaged_checkpoints_are_refused_by_name() {
+    let run = dir("damaged");
+    let mut t = Trainer::create(&run, tiny_run(4), Device::Cpu).unwrap();
+    for _ in 0..4 {
+        t.step().unwrap();
+    }
+    t.checkpoint().unwrap();
+    drop(t);
+    let q1 = run.join("checkpoint/q1.safetensors");
+    let bytes = std::fs::read(&q1).unwrap();
+    std::fs::write(&q1, &bytes[..bytes.len() / 2]).unwrap();
+    let e = Trainer::resume(&run, Device::Cpu).err().unwrap().to_string();
+    assert!(e.contains("q1.safetensors"), "{e}");
+    std::fs::write(&q1, &bytes).unwrap();
+    std::fs::write(run.join("checkpoint/state.json"), "{ not json").unwrap();
+    let e = Trainer::resume(&run, Device::Cpu).err().unwrap().to_string();
+    assert!(e.contains("state.json") && e.contains("corrupt"), "{e}");
+    let _ = std::fs::remove_dir_all(&run);
+}
