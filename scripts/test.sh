@@ -25,5 +25,26 @@ for img in heightmap rgb ids mask; do
   test -s "$render_dir/$img.png" || { echo "symgrasp sim render: no $img.png" >&2; exit 1; }
 done
 echo "symgrasp sim heuristic / render: ok"
+# Kill a training run with SIGKILL after its first checkpoint, resume it, and check that it
+# finishes with every grasp and evaluation point logged exactly once.
+run_dir="$(mktemp -d)/run"
+trap 'rm -f "$log"; rm -rf "$render_dir" "$(dirname "$run_dir")"' EXIT
+"$ROOT/symgrasp" --threads 2 train --grasps 60 --eval-every 30 --eval-grasps 5 --seed 3 \
+  --learner-config "$ROOT/scripts/testdata/tiny-learner.toml" --out "$run_dir" --no-progress > /dev/null 2>&1 &
+train_pid=$!
+for _ in $(seq 1 600); do
+  [ -f "$run_dir/checkpoint/state.json" ] && break
+  sleep 0.5
+done
+kill -9 "$train_pid" 2>/dev/null || true
+wait "$train_pid" 2>/dev/null || true
+test -f "$run_dir/checkpoint/state.json" || { echo "train: no checkpoint before the kill" >&2; exit 1; }
+"$ROOT/symgrasp" --threads 2 train --resume "$run_dir" --no-progress > /dev/null 2>&1
+grasps=$(grep -c . "$run_dir/grasps.jsonl")
+points=$(grep -c . "$run_dir/metrics.jsonl")
+[ "$grasps" = 60 ] && [ "$points" = 3 ] || { echo "train --resume: $grasps grasp lines (want 60), $points metric lines (want 3)" >&2; exit 1; }
+test -s "$run_dir/curve.png" || { echo "train: no curve.png" >&2; exit 1; }
+"$ROOT/symgrasp" eval --run "$run_dir" --grasps 5 --json | grep -q '"success_rate"' || { echo "eval: no success_rate" >&2; exit 1; }
+echo "symgrasp train (kill -9 + --resume) / eval: ok"
 # one closing summary over all test binaries (cargo's own last line is the doc-test binary's)
 awk '/^test result:/ { p += $4; f += $6; s += $8 } END { printf "tests: %d passed, %d failed, %d skipped\n", p, f, s }' "$log"
