@@ -169,15 +169,7 @@ fn augmentation_moves_image_and_action_together() {
         assert!((out[r2 * n + c2] - map[row * n + col]).abs() < 0.0015, "{a:?}: height moved");
         // Ridge direction in the augmented image by PCA of its pixels.
         let px: Vec<(f32, f32)> = (0..n * n).filter(|&i| out[i] > 0.0).map(|i| ((i / n) as f32, (i % n) as f32)).collect();
-        let k = px.len() as f32;
-        let (mr, mc) = px.iter().fold((0.0, 0.0), |(x, y), (r, c)| (x + r / k, y + c / k));
-        let (mut srr, mut scc, mut src) = (0.0, 0.0, 0.0);
-        for (r, c) in &px {
-            srr += (r - mr).powi(2);
-            scc += (c - mc).powi(2);
-            src += (r - mr) * (c - mc);
-        }
-        let axis = 0.5 * (2.0 * src).atan2(srr - scc);
+        let (_, _, axis) = sim::grid::principal_axis(&px);
         let pi = std::f32::consts::PI;
         let rel = |theta: f32, axis: f32| (theta - axis).rem_euclid(pi);
         // A mirror reverses angles, so the relative angle changes sign with it.

@@ -26,6 +26,14 @@ fn dir(name: &str) -> PathBuf {
     d
 }
 
+/// Every q1 weight, in parameter-name order.
+fn q1_weights(t: &Trainer) -> Vec<f32> {
+    let v = t.agent.q1.var_store().variables();
+    let mut names: Vec<_> = v.keys().cloned().collect();
+    names.sort();
+    names.iter().flat_map(|n| Vec::<f32>::try_from(&v[n].flatten(0, -1)).unwrap()).collect()
+}
+
 fn lines(p: &std::path::Path) -> usize {
     std::fs::read_to_string(p).map(|t| t.lines().filter(|l| !l.trim().is_empty()).count()).unwrap_or(0)
 }
@@ -71,12 +79,7 @@ fn resume_after_a_kill_loses_nothing_saved() {
     }
     t.evaluate(3).unwrap();
     t.checkpoint().unwrap();
-    let w1: Vec<f32> = {
-        let v = t.agent.q1.var_store().variables();
-        let mut names: Vec<_> = v.keys().cloned().collect();
-        names.sort();
-        names.iter().flat_map(|n| Vec::<f32>::try_from(&v[n].flatten(0, -1)).unwrap()).collect()
-    };
+    let w1 = q1_weights(&t);
     let opt_step = t.agent.opt1.step;
     for _ in 0..3 {
         t.step().unwrap(); // these grasps are lost by the kill
@@ -88,12 +91,7 @@ fn resume_after_a_kill_loses_nothing_saved() {
     assert_eq!(lines(&run.join("grasps.jsonl")), 8, "log cut back to the checkpoint");
     assert_eq!(r.evals().len(), 1);
     assert_eq!(r.agent.opt1.step, opt_step);
-    let w2: Vec<f32> = {
-        let v = r.agent.q1.var_store().variables();
-        let mut names: Vec<_> = v.keys().cloned().collect();
-        names.sort();
-        names.iter().flat_map(|n| Vec::<f32>::try_from(&v[n].flatten(0, -1)).unwrap()).collect()
-    };
+    let w2 = q1_weights(&r);
     assert_eq!(w1, w2, "weights restored");
     // Two resumes from the same checkpoint make the same next grasp.
     let a = r.step().unwrap();

@@ -112,3 +112,17 @@ impl View {
         (x - self.center[0]).abs() <= h && (y - self.center[1]).abs() <= h
     }
 }
+
+/// Centroid and major-axis angle of a set of (row, col) points by 2-D PCA; the angle is in the
+/// grasp convention (from +row towards +col), in (−π/2, π/2].
+pub fn principal_axis(points: &[(f32, f32)]) -> (f32, f32, f32) {
+    let k = points.len().max(1) as f32;
+    let (mr, mc) = points.iter().fold((0.0, 0.0), |(a, b), (r, c)| (a + r / k, b + c / k));
+    let (mut srr, mut scc, mut src) = (0.0, 0.0, 0.0);
+    for (r, c) in points {
+        srr += (r - mr) * (r - mr);
+        scc += (c - mc) * (c - mc);
+        src += (r - mr) * (c - mc);
+    }
+    (mr, mc, 0.5 * (2.0 * src).atan2(srr - scc))
+}

@@ -72,16 +72,7 @@ impl Heuristic {
         let wide = g.finger_size[1] / res / 2.0;
         for id in candidates {
             let px = &pixels[id];
-            let k = px.len() as f32;
-            let (mr, mc) = px.iter().fold((0.0, 0.0), |(a, b), (r, c)| (a + r / k, b + c / k));
-            // 2-D PCA of the mask: the major axis angle in (row, col) = (x, y) coordinates.
-            let (mut srr, mut scc, mut src) = (0.0, 0.0, 0.0);
-            for (r, c) in px {
-                srr += (r - mr) * (r - mr);
-                scc += (c - mc) * (c - mc);
-                src += (r - mr) * (c - mc);
-            }
-            let major = 0.5 * (2.0 * src).atan2(srr - scc);
+            let (mr, mc, major) = crate::grid::principal_axis(px);
             let minor = major + std::f32::consts::FRAC_PI_2;
             let (ms, mcos) = major.sin_cos();
             let half_len = px.iter().map(|(r, c)| ((r - mr) * mcos + (c - mc) * ms).abs()).fold(0.0, f32::max);

@@ -119,18 +119,10 @@ fn image_convention_with_a_known_box() {
     let view = View::default();
     let px: Vec<(f32, f32)> =
         (0..128).flat_map(|r| (0..128).map(move |c| (r, c))).filter(|&(r, c)| f.ids[(r, c)] == 1).map(|(r, c)| (r as f32, c as f32)).collect();
-    let k = px.len() as f32;
-    let (mr, mc) = px.iter().fold((0.0, 0.0), |(a, b), (r, c)| (a + r / k, b + c / k));
+    let (mr, mc, angle) = sim::grid::principal_axis(&px);
     let [er, ec] = view.world_to_pixel(0.05, 0.0);
     assert!((mr - er).abs() < 0.5 && (mc - ec).abs() < 0.5, "centroid ({mr},{mc}) vs ({er},{ec})");
     assert!(mr > 63.5 + 10.0, "+x must be towards larger rows");
-    let (mut srr, mut scc, mut src) = (0.0, 0.0, 0.0);
-    for (r, c) in &px {
-        srr += (r - mr).powi(2);
-        scc += (c - mc).powi(2);
-        src += (r - mr) * (c - mc);
-    }
-    let angle = 0.5 * (2.0 * src).atan2(srr - scc);
     assert!((angle - yaw).abs() < 0.05, "long axis at {} rad, expected {yaw}", angle);
     // Heights: top at 2 cm, RGB drawn in the object colour, floor at 0.
     let top = px.iter().map(|&(r, c)| f.heightmap[(r as usize, c as usize)]).fold(0.0f32, f32::max);
