@@ -179,6 +179,9 @@ pub struct EvalArgs {
     /// weights to use: "latest" (the checkpoint) or a grasp count with saved models
     #[arg(long, default_value = "latest")]
     pub weights: String,
+    /// evaluation-time adaptation: SGD steps after each failure (weights restored after a success)
+    #[arg(long, default_value_t = 0)]
+    pub adapt_steps: usize,
     /// folder of *.obj meshes (default: the run's own objects)
     #[arg(long)]
     pub objects: Option<PathBuf>,
@@ -208,7 +211,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     agent.q1.load(&p1)?;
     agent.q2.load(&p2)?;
     let mut rng = stream(args.seed, 99, 0);
-    let (succ, reward) = evaluate(&mut agent, &cfg.sim, args.grasps, args.seed, cfg.learner.agent.test_tau, &mut rng)?;
+    let (succ, reward) = evaluate(&mut agent, &cfg.sim, args.grasps, args.seed, cfg.learner.agent.test_tau, args.adapt_steps, &mut rng)?;
     if args.json {
         println!("{}", serde_json::json!({"grasps": args.grasps, "success_rate": succ, "mean_reward": reward}));
     } else {

@@ -68,6 +68,21 @@ impl Adam {
         });
     }
 
+    /// Deep copies of the moments and the step count.
+    pub fn snapshot(&self) -> (Vec<(Tensor, Tensor)>, i64) {
+        (self.params.iter().map(|(_, _, m, v)| (m.copy(), v.copy())).collect(), self.step)
+    }
+
+    pub fn restore(&mut self, snap: &(Vec<(Tensor, Tensor)>, i64)) {
+        tch::no_grad(|| {
+            for ((_, _, m, v), (ms, vs)) in self.params.iter_mut().zip(&snap.0) {
+                m.copy_(ms);
+                v.copy_(vs);
+            }
+        });
+        self.step = snap.1;
+    }
+
     pub fn save(&self, path: &Path) -> Result<()> {
         let mut named: Vec<(String, Tensor)> = Vec::new();
         for (n, _, m, v) in &self.params {

@@ -47,6 +47,31 @@ pub struct Agent {
     pub border: usize,
 }
 
+/// A copy of everything an SGD step changes: both networks' weights and both optimisers.
+pub struct Snapshot {
+    q1: Vec<(String, Tensor)>,
+    q2: Vec<(String, Tensor)>,
+    opt1: (Vec<(Tensor, Tensor)>, i64),
+    opt2: (Vec<(Tensor, Tensor)>, i64),
+}
+
+fn copy_vars(vs: &tch::nn::VarStore) -> Vec<(String, Tensor)> {
+    let mut v: Vec<(String, Tensor)> = vs.variables().into_iter().map(|(n, t)| (n, t.detach().copy())).collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
+}
+
+fn paste_vars(vs: &tch::nn::VarStore, from: &[(String, Tensor)]) {
+    let vars = vs.variables();
+    tch::no_grad(|| {
+        for (n, t) in from {
+            if let Some(mut dst) = vars.get(n).map(|d| d.shallow_clone()) {
+                dst.copy_(t);
+            }
+        }
+    });
+}
+
 /// Draws an index from unnormalised log-probabilities.
 fn draw<R: Rng>(rng: &mut R, logits: &[f64]) -> usize {
     let m = logits.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -84,6 +109,24 @@ impl Agent {
         let opt1 = Adam::new(q1.var_store(), a.lr, a.weight_decay, a.grad_clamp);
         let opt2 = Adam::new(q2.var_store(), a.lr, a.weight_decay, a.grad_clamp);
         Ok(Agent { cfg: cfg.clone(), q1, q2, opt1, opt2, device, side, border })
+    }
+
+    pub fn snapshot(&self) -> Snapshot {
+        Snapshot {
+            q1: copy_vars(self.q1.var_store()),
+            q2: copy_vars(self.q2.var_store()),
+            opt1: self.opt1.snapshot(),
+            opt2: self.opt2.snapshot(),
+        }
+    }
+
+    /// Puts back what `snapshot` copied (cached filters are dropped).
+    pub fn restore(&mut self, s: &Snapshot) {
+        paste_vars(self.q1.var_store(), &s.q1);
+        paste_vars(self.q2.var_store(), &s.q2);
+        self.opt1.restore(&s.opt1);
+        self.opt2.restore(&s.opt2);
+        self.set_eval(false);
     }
 
     pub fn angles(&self) -> usize {

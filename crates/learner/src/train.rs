@@ -312,7 +312,7 @@ impl Trainer {
         let t0 = Instant::now();
         let cfg = self.cfg.clone();
         let mut rng = stream(cfg.learner.train.seed, EVAL_DRAWS, self.state.grasps_done as u64);
-        let (succ, reward) = evaluate(&mut self.agent, &cfg.sim, grasps, cfg.learner.train.seed, cfg.learner.agent.test_tau, &mut rng)?;
+        let (succ, reward) = evaluate(&mut self.agent, &cfg.sim, grasps, cfg.learner.train.seed, cfg.learner.agent.test_tau, 0, &mut rng)?;
         self.state.wall_s += t0.elapsed().as_secs_f64();
         let p = EvalPoint {
             grasps: self.state.grasps_done,
@@ -358,8 +358,15 @@ impl Trainer {
 
 /// Test-time performance: `grasps` grasps at temperature `tau` over fresh evaluation episodes
 /// (the same episodes every time for a given seed). Returns (success rate, mean reward).
-pub fn evaluate(agent: &mut Agent, sim: &SimConfig, grasps: usize, seed: u64, tau: f64, rng: &mut StdRng) -> Result<(f64, f64)> {
+///
+/// With `adapt_steps` > 0, the paper's hardware protocol: after a failure the agent takes that
+/// many SGD steps on what it saw since its last success (augmented, failure first); after a
+/// success the weights and optimiser go back to what they were before the evaluation.
+pub fn evaluate(agent: &mut Agent, sim: &SimConfig, grasps: usize, seed: u64, tau: f64, adapt_steps: usize, rng: &mut StdRng) -> Result<(f64, f64)> {
     let mut env = BinPickingEnv::new(sim.clone())?;
+    let start = (adapt_steps > 0).then(|| agent.snapshot());
+    let mut adapt = ReplayBuffer::new(agent.cfg.agent.buffer);
+    let a = agent.cfg.agent.clone();
     let angles = agent.angles();
     let (mut succ, mut reward) = (0usize, 0.0f64);
     let mut episode = 0u64;
@@ -379,6 +386,24 @@ pub fn evaluate(agent: &mut Agent, sim: &SimConfig, grasps: usize, seed: u64, ta
         })?;
         succ += out.report.success as usize;
         reward += out.reward as f64;
+        if let Some(snap) = &start {
+            if out.report.success {
+                agent.restore(snap);
+                adapt = ReplayBuffer::new(a.buffer);
+            } else {
+                let augs: Vec<_> = (0..a.augment_copies)
+                    .map(|_| sample_augment(rng, agent.side, agent.border, c.row, c.col, a.augment_translation_std, a.augment_rotate, a.augment_flip))
+                    .collect();
+                adapt.push(Grasp { heightmap: hm, side: agent.side, row: c.row, col: c.col, angle: c.angle, reward: out.reward }, &augs);
+                for _ in 0..adapt_steps {
+                    let batch = adapt.sample(rng, a.batch, a.prioritise_failures, angles);
+                    agent.sgd_step(&batch, rng)?;
+                }
+            }
+        }
+    }
+    if let Some(snap) = &start {
+        agent.restore(snap);
     }
     Ok((succ as f64 / grasps.max(1) as f64, reward / grasps.max(1) as f64))
 }

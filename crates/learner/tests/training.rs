@@ -127,3 +127,31 @@ fn damaged_checkpoints_are_refused_by_name() {
     assert!(e.contains("state.json") && e.contains("corrupt"), "{e}");
     let _ = std::fs::remove_dir_all(&run);
 }
+
+/// Evaluation-time adaptation changes the networks only within the evaluation: after it the
+/// weights and optimiser are exactly as before.
+#[test]
+fn adaptation_during_evaluation_is_undone() {
+    let run = dir("adapt");
+    let cfg = tiny_run(4);
+    let mut t = Trainer::create(&run, cfg.clone(), Device::Cpu).unwrap();
+    for _ in 0..4 {
+        t.step().unwrap();
+    }
+    let before = q1_weights(&t);
+    let step = t.agent.opt1.step;
+    let snap = t.agent.snapshot();
+    let mut rng = learner::train::stream(1, 2, 3);
+    // One SGD step moves the weights; restoring the snapshot moves them back.
+    let mut r2 = learner::train::stream(4, 5, 6);
+    let s = learner::replay::Sample { heightmap: vec![0.01; 128 * 128], row: 64, col: 64, angle: 1, reward: 0.0 };
+    t.agent.sgd_step(&[s.clone(), s], &mut r2).unwrap();
+    assert_ne!(q1_weights(&t), before);
+    t.agent.restore(&snap);
+    assert_eq!(q1_weights(&t), before);
+    let (rate, _) = learner::train::evaluate(&mut t.agent, &cfg.sim, 6, 9, 0.002, 2, &mut rng).unwrap();
+    assert!((0.0..=1.0).contains(&rate));
+    assert_eq!(q1_weights(&t), before, "adaptation must be undone after the evaluation");
+    assert_eq!(t.agent.opt1.step, step);
+    let _ = std::fs::remove_dir_all(&run);
+}
