@@ -331,7 +331,7 @@ impl R2Conv {
 
     /// The plain convolution equivalent to this layer (detached copies).
     pub fn export(&self) -> PlainConv {
-        let _g = no_grad_guard();
+        let _g = tch::no_grad_guard();
         let (w, b) = self.expand();
         PlainConv { weight: w.detach().copy(), bias: b.map(|b| b.detach().copy()), spec: self.spec }
     }
@@ -377,7 +377,7 @@ impl R2Conv {
             }
             Weights::Steerable { training: false, cache, .. } => {
                 if cache.borrow().is_none() {
-                    let _g = no_grad_guard();
+                    let _g = tch::no_grad_guard();
                     let (w, b) = self.expand();
                     cache.replace(Some((w.detach(), b.map(|b| b.detach()))));
                 }
@@ -390,6 +390,4 @@ impl R2Conv {
     }
 }
 
-fn no_grad_guard() -> tch::NoGradGuard {
-    tch::no_grad_guard()
-}
+

@@ -35,16 +35,13 @@ pub struct Pointwise {
 
 impl Pointwise {
     pub fn new(name: &str, ftype: &FieldType, op: PointwiseOp) -> Result<Pointwise> {
-        match op {
-            PointwiseOp::ReLU => pointwise_check(name, ftype)?,
-            PointwiseOp::MaxPool(k) | PointwiseOp::Upsample(k) => {
-                if !matches!(op, PointwiseOp::Upsample(_)) {
-                    pointwise_check(name, ftype)?;
-                }
-                if k == 0 {
-                    return Err(EquiError::InvalidLayer { layer: name.into(), msg: "factor must be ≥ 1".into() });
-                }
-            }
+        // ReLU and max-pooling act per channel, which is equivariant only on permutation
+        // fields; bilinear upsampling is linear and spatial, so it works on any field.
+        if !matches!(op, PointwiseOp::Upsample(_)) {
+            pointwise_check(name, ftype)?;
+        }
+        if matches!(op, PointwiseOp::MaxPool(0) | PointwiseOp::Upsample(0)) {
+            return Err(EquiError::InvalidLayer { layer: name.into(), msg: "factor must be ≥ 1".into() });
         }
         Ok(Pointwise { name: name.into(), ftype: ftype.clone(), op })
     }
