@@ -210,8 +210,9 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     };
     agent.q1.load(&p1)?;
     agent.q2.load(&p2)?;
+    let mut env = sim::BinPickingEnv::new(cfg.sim.clone())?;
     let mut rng = stream(args.seed, 99, 0);
-    let (succ, reward) = evaluate(&mut agent, &cfg.sim, args.grasps, args.seed, cfg.learner.agent.test_tau, args.adapt_steps, &mut rng)?;
+    let (succ, reward) = evaluate(&mut agent, &mut env, args.grasps, args.seed, cfg.learner.agent.test_tau, args.adapt_steps, &mut rng)?;
     if args.json {
         println!("{}", serde_json::json!({"grasps": args.grasps, "success_rate": succ, "mean_reward": reward}));
     } else {

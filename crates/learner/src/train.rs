@@ -100,6 +100,8 @@ pub struct Trainer {
     pub agent: Agent,
     buffer: ReplayBuffer,
     env: BinPickingEnv,
+    /// The evaluation episodes' world, built once per run (it shares the loaded objects).
+    eval_env: BinPickingEnv,
     state: TrainState,
 }
 
@@ -141,10 +143,11 @@ impl Trainer {
 
     fn build(run: &Path, cfg: RunConfig, device: Device) -> Result<Trainer> {
         let env = BinPickingEnv::new(cfg.sim.clone())?;
+        let eval_env = env.sibling();
         let view = *env.view();
         let agent = Agent::new(&cfg.learner, view.pixels, view.action_border, device)?;
         let buffer = ReplayBuffer::new(cfg.learner.agent.buffer);
-        Ok(Trainer { run: run.to_path_buf(), cfg, agent, buffer, env, state: TrainState::default() })
+        Ok(Trainer { run: run.to_path_buf(), cfg, agent, buffer, env, eval_env, state: TrainState::default() })
     }
 
     /// Continues a run from its last checkpoint.
@@ -152,7 +155,6 @@ impl Trainer {
         let cfg_path = run.join("config.toml");
         let text = std::fs::read_to_string(&cfg_path).map_err(|e| run_err(&cfg_path, e))?;
         let cfg: RunConfig = toml::from_str(&text).map_err(|e| run_err(&cfg_path, e))?;
-        let mut t = Self::build(run, cfg, device)?;
         let mut ck = run.join("checkpoint");
         if !ck.join("state.json").exists() && run.join("checkpoint.old/state.json").exists() {
             ck = run.join("checkpoint.old"); // a crash between the two renames of a checkpoint
@@ -161,11 +163,12 @@ impl Trainer {
             // Killed before the first checkpoint: start over from the beginning.
             truncate_lines(&run.join("grasps.jsonl"), 0)?;
             truncate_lines(&run.join("metrics.jsonl"), 0)?;
-            tch::manual_seed(t.cfg.learner.train.seed as i64);
-            let mut fresh = Self::build(run, t.cfg.clone(), device)?;
+            tch::manual_seed(cfg.learner.train.seed as i64);
+            let mut fresh = Self::build(run, cfg, device)?;
             fresh.start_episode()?;
             return Ok(fresh);
         }
+        let mut t = Self::build(run, cfg, device)?;
         let st_path = ck.join("state.json");
         let st_text = std::fs::read_to_string(&st_path).map_err(|e| run_err(&st_path, e))?;
         t.state = serde_json::from_str(&st_text).map_err(|e| run_err(&st_path, format!("corrupt: {e}")))?;
@@ -312,7 +315,7 @@ impl Trainer {
         let t0 = Instant::now();
         let cfg = self.cfg.clone();
         let mut rng = stream(cfg.learner.train.seed, EVAL_DRAWS, self.state.grasps_done as u64);
-        let (succ, reward) = evaluate(&mut self.agent, &cfg.sim, grasps, cfg.learner.train.seed, cfg.learner.agent.test_tau, 0, &mut rng)?;
+        let (succ, reward) = evaluate(&mut self.agent, &mut self.eval_env, grasps, cfg.learner.train.seed, cfg.learner.agent.test_tau, 0, &mut rng)?;
         self.state.wall_s += t0.elapsed().as_secs_f64();
         let p = EvalPoint {
             grasps: self.state.grasps_done,
@@ -356,14 +359,13 @@ impl Trainer {
     }
 }
 
-/// Test-time performance: `grasps` grasps at temperature `tau` over fresh evaluation episodes
-/// (the same episodes every time for a given seed). Returns (success rate, mean reward).
+/// Test-time performance: `grasps` grasps at temperature `tau` in `env`, over evaluation
+/// episodes reset from `seed` (the same episodes every time). Returns (success rate, mean reward).
 ///
 /// With `adapt_steps` > 0, the paper's hardware protocol: after a failure the agent takes that
 /// many SGD steps on what it saw since its last success (augmented, failure first); after a
 /// success the weights and optimiser go back to what they were before the evaluation.
-pub fn evaluate(agent: &mut Agent, sim: &SimConfig, grasps: usize, seed: u64, tau: f64, adapt_steps: usize, rng: &mut StdRng) -> Result<(f64, f64)> {
-    let mut env = BinPickingEnv::new(sim.clone())?;
+pub fn evaluate(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, seed: u64, tau: f64, adapt_steps: usize, rng: &mut StdRng) -> Result<(f64, f64)> {
     let start = (adapt_steps > 0).then(|| agent.snapshot());
     let mut adapt = ReplayBuffer::new(agent.cfg.agent.buffer);
     let a = agent.cfg.agent.clone();

@@ -149,7 +149,7 @@ fn adaptation_during_evaluation_is_undone() {
     assert_ne!(q1_weights(&t), before);
     t.agent.restore(&snap);
     assert_eq!(q1_weights(&t), before);
-    let (rate, _) = learner::train::evaluate(&mut t.agent, &cfg.sim, 6, 9, 0.002, 2, &mut rng).unwrap();
+    let (rate, _) = learner::train::evaluate(&mut t.agent, &mut sim::BinPickingEnv::new(cfg.sim.clone()).unwrap(), 6, 9, 0.002, 2, &mut rng).unwrap();
     assert!((0.0..=1.0).contains(&rate));
     assert_eq!(q1_weights(&t), before, "adaptation must be undone after the evaluation");
     assert_eq!(t.agent.opt1.step, step);

@@ -1,5 +1,5 @@
 //! The environment interface the learner (and later a real robot) drives:
-//! `reset(seed)`, `observe()`, `action_mask()`, `step(action)`, `is_done()`.
+//! `reset(seed)`, `observe()`, `action_mask()`, `step(action)`, `done()`.
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -109,6 +109,24 @@ impl BinPickingEnv {
             attempts: 0,
             done: Some(DoneReason::TrayEmpty),
         })
+    }
+
+    /// A second environment over the same config and already-loaded objects (mesh loading
+    /// and part merging take seconds; a training run's evaluation episodes need their own
+    /// world but not their own copy of the loading work). Call `reset` before use.
+    pub fn sibling(&self) -> BinPickingEnv {
+        let scene = Scene::new(&self.config);
+        let obs = scene.render();
+        BinPickingEnv {
+            config: self.config.clone(),
+            library: self.library.clone(),
+            skipped_meshes: Vec::new(),
+            scene,
+            obs,
+            rng: StdRng::seed_from_u64(0),
+            attempts: 0,
+            done: Some(DoneReason::TrayEmpty),
+        }
     }
 
     pub fn config(&self) -> &SimConfig {
