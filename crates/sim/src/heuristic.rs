@@ -108,7 +108,7 @@ impl Heuristic {
 }
 
 /// The record of a scripted-grasper run.
-#[derive(Clone, Debug, serde::Serialize)]
+#[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct HeuristicRun {
     pub attempts: usize,
     pub successes: usize,
@@ -160,23 +160,7 @@ pub fn run_heuristic(
     use crate::env::GraspEnv;
     use rand::SeedableRng;
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0x5eed_0f_6a5b);
-    let mut run = HeuristicRun {
-        attempts: 0,
-        successes: 0,
-        collisions: 0,
-        resets: 0,
-        attempt_wall_ms: Vec::new(),
-        attempt_cpu_ms: Vec::new(),
-        reset_wall_ms: Vec::new(),
-        reset_cpu_ms: Vec::new(),
-        attempt_steps: Vec::new(),
-        reset_steps: Vec::new(),
-        reset_settled: 0,
-        episode_ends: Default::default(),
-        failed_closed_empty: 0,
-        failed_stopped_by_force: 0,
-        per_object: Vec::new(),
-    };
+    let mut run = HeuristicRun::default();
     let mut per: std::collections::BTreeMap<String, (usize, usize)> = Default::default();
     let mut episode = seed;
     let mut need_reset = true;
