@@ -22,6 +22,9 @@ fn paper_parameter_counts() {
 
 #[test]
 fn q1_is_d4_equivariant_end_to_end() {
+    // Seeded: unseeded weights and inputs once read 1.14e-5 (f32 rounding through the deep
+    // UNet, at the bound), which made this test fail now and then.
+    tch::manual_seed(0);
     for cfg in [small_q1(), Q1Config::paper()] {
         let q1 = Q1Net::new(&cfg, Device::Cpu, ConvMode::Equivariant).unwrap();
         let d4 = Group::dihedral(4).unwrap();
