@@ -72,6 +72,35 @@ fn paste_vars(vs: &tch::nn::VarStore, from: &[(String, Tensor)]) {
     });
 }
 
+/// Sets the output biases so that the network's mean output becomes `p`. The bias of the
+/// class-1 softmax fields enters the logit l1 − l0 linearly, so one probe forward with the bias
+/// at 0 and one at 1 give the slope; the value that puts the mean logit at logit(p) follows.
+fn set_prior(vs: &tch::nn::VarStore, name: &str, p: f64, forward: impl Fn() -> Result<Tensor>) -> Result<()> {
+    let vars = vs.variables();
+    let Some(bias) = vars.get(name) else {
+        return Err(LearnError::Config(format!("initial_q: the network has no {name}")));
+    };
+    let logit = |q: Tensor| -> f64 {
+        let q = q.clamp(1e-6, 1.0 - 1e-6);
+        let odds: Tensor = &q / (q.ones_like() - &q);
+        odds.log().mean(Kind::Double).double_value(&[])
+    };
+    let mut b = bias.shallow_clone();
+    // The output fields are laid out (softmax class, primitive, …): the second half are the
+    // class-1 fields, one bias each.
+    let n = bias.size()[0];
+    let at = |b: &mut Tensor, v: f64| tch::no_grad(|| {
+        let _ = b.narrow(0, n / 2, n / 2).fill_(v);
+    });
+    at(&mut b, 0.0);
+    let l0 = tch::no_grad(|| forward().map(logit))?;
+    at(&mut b, 1.0);
+    let l1 = tch::no_grad(|| forward().map(logit))?;
+    let target = (p / (1.0 - p)).ln();
+    at(&mut b, (target - l0) / (l1 - l0));
+    Ok(())
+}
+
 /// Draws an index from unnormalised log-probabilities.
 fn draw<R: Rng>(rng: &mut R, logits: &[f64]) -> usize {
     let m = logits.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -102,6 +131,14 @@ impl Agent {
                     }
                 }
             });
+        }
+        if let Some(p) = cfg.initial_q {
+            let hm = Tensor::zeros([1, 1, side as i64, side as i64], (Kind::Float, device));
+            let crop = Tensor::zeros([1, 1, cfg.q2.crop as i64, cfg.q2.crop as i64], (Kind::Float, device));
+            let d = cfg.q1_downsample as i64;
+            let small = hm.narrow(2, 0, side as i64 / d).narrow(3, 0, side as i64 / d);
+            set_prior(q1.var_store(), "head2.bias", p, || Ok(q1.forward(&small)?))?;
+            set_prior(q2.var_store(), "head.bias", p, || Ok(q2.forward(&crop)?))?;
         }
         q1.set_training(true);
         q2.set_training(true);

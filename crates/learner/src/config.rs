@@ -124,6 +124,11 @@ pub struct LearnerConfig {
     /// The initial weights of both output layers are multiplied by this.
     #[serde(default = "one")]
     pub head_init_scale: f64,
+    /// If set, both networks start out predicting this success probability everywhere (the
+    /// output layers' biases are set to its logit) instead of 0.5: a prior near the real
+    /// success rate of random grasps, so that failures are not first learned as surprises.
+    #[serde(default)]
+    pub initial_q: Option<f64>,
     #[serde(default)]
     pub agent: AgentConfig,
     #[serde(default)]
@@ -144,6 +149,7 @@ impl LearnerConfig {
             q2: Q2Config::paper(),
             input_scale: 1.0,
             head_init_scale: 1.0,
+            initial_q: None,
             agent: AgentConfig::default(),
             train: TrainConfig::default(),
         }
@@ -160,6 +166,7 @@ impl LearnerConfig {
             q2: Q2Config { rotations: 16, fields: vec![2, 4, 8, 8], first_kernel: 7, block_kernel: 5, crop: 32, primitives: 1 },
             input_scale: 20.0,
             head_init_scale: 0.05,
+            initial_q: None,
             agent: AgentConfig::default(),
             train: TrainConfig::default(),
         }
@@ -178,6 +185,11 @@ impl LearnerConfig {
         let a = &self.agent;
         if !(a.train_tau > 0.0 && a.test_tau > 0.0) {
             return bad("agent: temperatures must be > 0".into());
+        }
+        if let Some(p) = self.initial_q {
+            if !(p > 0.0 && p < 1.0) {
+                return bad(format!("initial_q must lie in (0, 1), got {p}"));
+            }
         }
         if a.batch == 0 || a.buffer == 0 || !(a.lr > 0.0) {
             return bad("agent: batch, buffer and lr must be > 0".into());

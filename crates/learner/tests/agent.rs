@@ -299,3 +299,35 @@ fn sgd_fits_a_fixed_batch() {
         assert!((q2[s.angle] - s.reward as f64).abs() < 0.3, "q2 {} for reward {}", q2[s.angle], s.reward);
     }
 }
+
+/// The direction of q2's angle shift matches the simulator's angle convention: a ridge turned
+/// by +45° (from the rows towards the columns, the direction θ grows in) must move q2's values
+/// by +2 angle indices. A 90° check cannot tell +4 from −4; this one tells +2 from −2.
+#[test]
+fn q2_angle_shift_follows_the_grasp_angle_convention() {
+    tch::manual_seed(5);
+    let mut cfg = LearnerConfig::fast();
+    cfg.head_init_scale = 1.0;
+    let agent = Agent::new(&cfg, 128, 16, Device::Cpu).unwrap();
+    let crop = cfg.q2.crop;
+    // A bar along direction φ: within 2.5 px of the line through the crop centre, 10 px long.
+    let bar = |phi: f32| -> Tensor {
+        let (dr, dc) = (phi.cos(), phi.sin());
+        let centre = crop as f32 / 2.0 - 0.5;
+        let v: Vec<f32> = (0..crop * crop)
+            .map(|i| {
+                let (r, c) = ((i / crop) as f32 - centre, (i % crop) as f32 - centre);
+                let along = r * dr + c * dc;
+                let across = -r * dc + c * dr;
+                if across.abs() < 2.5 && along.abs() < 10.0 { 0.04 } else { 0.0 }
+            })
+            .collect();
+        Tensor::from_slice(&v).view([1, 1, crop as i64, crop as i64])
+    };
+    let v0 = values(&agent.q2_values(&bar(0.0)).unwrap());
+    let v45 = values(&agent.q2_values(&bar(std::f32::consts::FRAC_PI_4)).unwrap());
+    let err = |shift: usize| (0..8).map(|i| (v45[(i + shift) % 8] - v0[i]).abs()).sum::<f64>();
+    let spread = v0.iter().copied().fold(f64::NEG_INFINITY, f64::max) - v0.iter().copied().fold(f64::INFINITY, f64::min);
+    assert!(spread > 1e-3, "q2 gives no angle structure on a bar ({spread})");
+    assert!(err(2) < 0.25 * err(6), "shift +2 error {} vs −2 error {}; v0 {v0:?} v45 {v45:?}", err(2), err(6));
+}

@@ -1,0 +1,74 @@
+//! Development probe: random grasps (uniform over the action mask, uniform angle) and what
+//! became of them, split by whether the pixel was on an object and how far the angle was from
+//! the object's minor axis.
+//!
+//! cargo run --release -p symgrasp-sim --example probe -- ATTEMPTS SEED [OBJECTS_DIR] [SIM_TOML]
+use rand::{Rng, SeedableRng};
+use sim::{BinPickingEnv, GraspAction, GraspEnv, SimConfig};
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let a: Vec<String> = std::env::args().collect();
+    let attempts: usize = a[1].parse()?;
+    let seed: u64 = a[2].parse()?;
+    let objects = a.get(3).filter(|s| !s.is_empty() && *s != "-").map(std::path::PathBuf::from);
+    let mut cfg: SimConfig = match a.get(4) {
+        Some(p) => toml::from_str(&std::fs::read_to_string(p)?)?,
+        None => SimConfig::default(),
+    };
+    cfg = cfg.with_objects(objects);
+    let mut env = BinPickingEnv::new(cfg)?;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let mut ep = seed * 1000;
+    env.reset(ep)?;
+    // buckets: [off object, on + angle err < 25°, on + err ≥ 25°]
+    let mut n = [0usize; 3];
+    let mut s = [0usize; 3];
+    let mut empty = [0usize; 3];
+    let mut force = [0usize; 3];
+    let mut coll = [0usize; 3];
+    let mut dropped = [0usize; 3];
+    let pi = std::f32::consts::PI;
+    for _ in 0..attempts {
+        if env.done().is_some() {
+            ep += 1;
+            env.reset(ep)?;
+        }
+        let obs = env.observe().clone();
+        let mask = env.action_mask();
+        let cand: Vec<(usize, usize)> = (0..mask.rows).flat_map(|r| (0..mask.cols).map(move |c| (r, c))).filter(|&(r, c)| *mask.get(r, c)).collect();
+        if cand.is_empty() {
+            ep += 1;
+            env.reset(ep)?;
+            continue;
+        }
+        let (r, c) = cand[rng.random_range(0..cand.len())];
+        let k: usize = rng.random_range(0..8);
+        let theta = k as f32 * pi / 8.0;
+        let id = *obs.ids.get(r, c);
+        let b = if id == 0 {
+            0
+        } else {
+            let pts: Vec<(f32, f32)> = (0..obs.ids.rows).flat_map(|rr| (0..obs.ids.cols).map(move |cc| (rr, cc))).filter(|&(rr, cc)| *obs.ids.get(rr, cc) == id).map(|(rr, cc)| (rr as f32, cc as f32)).collect();
+            let (_, _, major) = sim::grid::principal_axis(&pts);
+            let mut d = (theta - major - pi / 2.0).rem_euclid(pi);
+            if d > pi / 2.0 { d = pi - d; }
+            if d.to_degrees() < 25.0 { 1 } else { 2 }
+        };
+        let o = env.step(GraspAction { row: r as f32, col: c as f32, theta })?;
+        n[b] += 1;
+        let rep = &o.report;
+        s[b] += rep.success as usize;
+        if !rep.success {
+            empty[b] += rep.closed_empty as usize;
+            force[b] += rep.stopped_by_force as usize;
+            coll[b] += rep.collision as usize;
+            dropped[b] += (!rep.closed_empty) as usize;
+        }
+    }
+    for (i, name) in ["off-object", "on, good angle", "on, bad angle"].iter().enumerate() {
+        println!("{name:16} n={:4} success={:.3} | failures: closed_empty={} held_but_lost={} stopped_by_force={} collision={}", n[i], s[i] as f32 / n[i].max(1) as f32, empty[i], dropped[i], force[i], coll[i]);
+    }
+    let tot: usize = n.iter().sum();
+    println!("all n={tot} success={:.3}", s.iter().sum::<usize>() as f32 / tot.max(1) as f32);
+    Ok(())
+}
