@@ -3,7 +3,7 @@
 
 use anyhow::Result;
 use equi::basis::kernel_basis;
-use equi::check::{exact_equivariance_error, interpolated_equivariance_error, smooth_image};
+use equi::check::{exact_equivariance_error, non_grid_rotation_errors};
 use equi::{ConvMode, ConvSpec, FieldType, GTensor, Group, GroupPool, Pointwise, R2Conv, Representation};
 use learner::{EquiNet, Q1Config, Q1Net, Q2Config, Q2Net};
 use serde_json::{json, Map, Value};
@@ -93,28 +93,10 @@ fn basis_sizes() -> Result<Map<String, Value>> {
     Ok(m)
 }
 
-/// Interpolated (non-grid) rotation error of a C_n conv against an unconstrained one.
+/// Worst interpolated (non-grid) rotation error of a C_n conv and of an unconstrained one.
 fn interpolated(n: usize) -> Result<(f64, f64)> {
-    let g = Group::cyclic(n)?;
-    let ti = FieldType::trivial(&g, 1)?;
-    let to = FieldType::regular(&g, 2)?;
-    let vs = nn::VarStore::new(Device::Cpu);
-    let eq = R2Conv::new(&vs.root(), "equi", &ti, &to, ConvSpec::same(7))?;
-    let pvs = nn::VarStore::new(Device::Cpu);
-    let plain = R2Conv::build(&pvs.root(), "plain", &ti, &to, ConvSpec::same(7), ConvMode::Plain)?;
-    tch::no_grad(|| pvs.variables().into_values().for_each(|mut v| { let _ = v.normal_(0.0, 0.1); }));
-    let x = smooth_image(2, 1, 41, 12, 3.0, 7);
-    let (mut we, mut wp): (f64, f64) = (0.0, 0.0);
-    for k in 1..n {
-        let e = g.element(k);
-        if g.grid_action(e).is_some() {
-            continue;
-        }
-        let run = |c: &R2Conv| interpolated_equivariance_error(&to, e, &x, 12.0, &|t| Ok(c.forward(&GTensor::new(t.shallow_clone(), &ti)?)?.tensor));
-        we = we.max(run(&eq)?);
-        wp = wp.max(run(&plain)?);
-    }
-    Ok((we, wp))
+    let errs = non_grid_rotation_errors(n)?;
+    Ok(errs.iter().fold((0.0f64, 0.0f64), |(we, wp), &(_, e, p)| (we.max(e), wp.max(p))))
 }
 
 pub fn run(as_json: bool) -> Result<()> {

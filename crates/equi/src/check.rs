@@ -87,3 +87,35 @@ pub fn smooth_image(batch: i64, channels: i64, n: i64, blobs: usize, sigma: f64,
     }
     img
 }
+
+/// Per non-grid rotation of C_n (the angles that are not multiples of 90°): the interpolated
+/// equivariance error of a 7×7 trivial → 2 regular C_n convolution and of an unconstrained
+/// (plain, N(0, 0.1)-initialised) convolution of the same shape, on the same smooth images.
+/// Returns (group element index, equivariant error, unconstrained error) per rotation.
+pub fn non_grid_rotation_errors(n: usize) -> Result<Vec<(usize, f64, f64)>> {
+    use crate::{ConvMode, ConvSpec, FieldType, GTensor, Group, R2Conv};
+    let g = Group::cyclic(n)?;
+    let ti = FieldType::trivial(&g, 1)?;
+    let to = FieldType::regular(&g, 2)?;
+    let spec = ConvSpec::same(7);
+    let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let equi = R2Conv::new(&vs.root(), "equi", &ti, &to, spec)?;
+    let pvs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let plain = R2Conv::build(&pvs.root(), "plain", &ti, &to, spec, ConvMode::Plain)?;
+    tch::no_grad(|| {
+        for (_, mut v) in pvs.variables() {
+            let _ = v.normal_(0.0, 0.1);
+        }
+    });
+    let x = smooth_image(2, 1, 41, 12, 3.0, 7);
+    let mut out = Vec::new();
+    for k in 1..n {
+        let e = g.element(k);
+        if g.grid_action(e).is_some() {
+            continue;
+        }
+        let run = |c: &R2Conv| interpolated_equivariance_error(&to, e, &x, 12.0, &|t| Ok(c.forward(&GTensor::new(t.shallow_clone(), &ti)?)?.tensor));
+        out.push((k, run(&equi)?, run(&plain)?));
+    }
+    Ok(out)
+}

@@ -3,8 +3,8 @@
 
 mod common;
 use common::*;
-use equi::check::{exact_equivariance_error, interpolated_equivariance_error, rotate_image, smooth_image};
-use equi::{ConvMode, ConvSpec, FieldType, GTensor, Group, GroupPool, Pointwise, R2Conv, Representation};
+use equi::check::{exact_equivariance_error, non_grid_rotation_errors, rotate_image, smooth_image};
+use equi::{ConvSpec, FieldType, GTensor, Group, GroupPool, Pointwise, R2Conv, Representation};
 use tch::{nn, Device, Kind, Tensor};
 
 fn field_types(g: &Group) -> Vec<(&'static str, FieldType)> {
@@ -162,29 +162,7 @@ fn group_laws_hold() {
 #[test]
 fn non_grid_rotations_beat_unconstrained_conv_by_10x() {
     for n in [16usize, 8] {
-        let g = Group::cyclic(n).unwrap();
-        let ti = FieldType::trivial(&g, 1).unwrap();
-        let to = FieldType::regular(&g, 2).unwrap();
-        let spec = ConvSpec::same(7);
-        let vs = nn::VarStore::new(Device::Cpu);
-        let equi = R2Conv::new(&vs.root(), "equi", &ti, &to, spec).unwrap();
-        let pvs = nn::VarStore::new(Device::Cpu);
-        let plain = R2Conv::build(&pvs.root(), "plain", &ti, &to, spec, ConvMode::Plain).unwrap();
-        tch::no_grad(|| {
-            for (_, mut v) in pvs.variables() {
-                let _ = v.normal_(0.0, 0.1);
-            }
-        });
-        let x = smooth_image(2, 1, 41, 12, 3.0, 7);
-        for k in 1..n {
-            let e = g.element(k);
-            if g.grid_action(e).is_some() {
-                continue;
-            }
-            let run = |c: &R2Conv| {
-                interpolated_equivariance_error(&to, e, &x, 12.0, &|t| Ok(c.forward(&GTensor::new(t.shallow_clone(), &ti)?)?.tensor)).unwrap()
-            };
-            let (ee, pe) = (run(&equi), run(&plain));
+        for (k, ee, pe) in non_grid_rotation_errors(n).unwrap() {
             eprintln!("C{n} rotation {k}: equivariant {ee:.2e}, unconstrained {pe:.2e}, ratio {:.0}", pe / ee);
             assert!(pe >= 10.0 * ee, "C{n} element {k}: equivariant {ee:e} vs unconstrained {pe:e}");
         }

@@ -7,7 +7,7 @@ use sim::Grid;
 use tch::{Device, Kind, Reduction, Tensor};
 
 use crate::adam::Adam;
-use crate::config::{FailureTarget, LearnerConfig, Q2Input};
+use crate::config::{BoltzmannRegion, FailureTarget, LearnerConfig, Q2Input};
 use crate::error::{LearnError, Result};
 use crate::networks::{EquiNet, Q1Net, Q2Net};
 use crate::replay::Sample;
@@ -72,35 +72,6 @@ fn paste_vars(vs: &tch::nn::VarStore, from: &[(String, Tensor)]) {
     });
 }
 
-/// Sets the output biases so that the network's mean output becomes `p`. The bias of the
-/// class-1 softmax fields enters the logit l1 − l0 linearly, so one probe forward with the bias
-/// at 0 and one at 1 give the slope; the value that puts the mean logit at logit(p) follows.
-fn set_prior(vs: &tch::nn::VarStore, name: &str, p: f64, forward: impl Fn() -> Result<Tensor>) -> Result<()> {
-    let vars = vs.variables();
-    let Some(bias) = vars.get(name) else {
-        return Err(LearnError::Config(format!("initial_q: the network has no {name}")));
-    };
-    let logit = |q: Tensor| -> f64 {
-        let q = q.clamp(1e-6, 1.0 - 1e-6);
-        let odds: Tensor = &q / (q.ones_like() - &q);
-        odds.log().mean(Kind::Double).double_value(&[])
-    };
-    let mut b = bias.shallow_clone();
-    // The output fields are laid out (softmax class, primitive, …): the second half are the
-    // class-1 fields, one bias each.
-    let n = bias.size()[0];
-    let at = |b: &mut Tensor, v: f64| tch::no_grad(|| {
-        let _ = b.narrow(0, n / 2, n / 2).fill_(v);
-    });
-    at(&mut b, 0.0);
-    let l0 = tch::no_grad(|| forward().map(logit))?;
-    at(&mut b, 1.0);
-    let l1 = tch::no_grad(|| forward().map(logit))?;
-    let target = (p / (1.0 - p)).ln();
-    at(&mut b, (target - l0) / (l1 - l0));
-    Ok(())
-}
-
 /// Draws an index from unnormalised log-probabilities.
 fn draw<R: Rng>(rng: &mut R, logits: &[f64]) -> usize {
     let m = logits.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -131,14 +102,6 @@ impl Agent {
                     }
                 }
             });
-        }
-        if let Some(p) = cfg.initial_q {
-            let hm = Tensor::zeros([1, 1, side as i64, side as i64], (Kind::Float, device));
-            let crop = Tensor::zeros([1, 1, cfg.q2.crop as i64, cfg.q2.crop as i64], (Kind::Float, device));
-            let d = cfg.q1_downsample as i64;
-            let small = hm.narrow(2, 0, side as i64 / d).narrow(3, 0, side as i64 / d);
-            set_prior(q1.var_store(), "head2.bias", p, || Ok(q1.forward(&small)?))?;
-            set_prior(q2.var_store(), "head.bias", p, || Ok(q2.forward(&crop)?))?;
         }
         q1.set_training(true);
         q2.set_training(true);
@@ -213,6 +176,19 @@ impl Agent {
                 crops - z
             }
         }
+    }
+
+    /// The action mask of heightmaps (B, 1, side, side), as the simulator's default makes it:
+    /// pixels within 4 px (Euclidean) of a height above 5 mm, heights inside the action region only.
+    pub fn action_mask(&self, hm: &Tensor) -> Tensor {
+        let (n, b) = (self.side as i64, self.border as i64);
+        let inner = Tensor::zeros([n, n], (Kind::Float, self.device));
+        let _ = inner.narrow(0, b, n - 2 * b).narrow(1, b, n - 2 * b).fill_(1.0);
+        let above = hm.gt(0.005).to_kind(Kind::Float) * &inner;
+        let d = 4i64;
+        let disk: Vec<f32> = (-d..=d).flat_map(|r| (-d..=d).map(move |c| if r * r + c * c <= d * d { 1.0 } else { 0.0 })).collect();
+        let k = Tensor::from_slice(&disk).view([1, 1, 2 * d + 1, 2 * d + 1]).to_device(self.device);
+        above.conv2d(&k, None::<Tensor>, [1, 1], [d, d], [1, 1], 1).gt(0.5).logical_and(&inner.gt(0.5))
     }
 
     /// q2 values (N, angles) of primitive 0.
@@ -345,7 +321,13 @@ impl Agent {
                 .collect();
             let reg_t = Tensor::from_slice(&region.iter().map(|&i| i as i64).collect::<Vec<_>>()).to_device(self.device);
             let q_reg = q1.index_select(1, &reg_t); // (B, R)
-            let probs = q_reg.detach().softmax(1, Kind::Double).to_device(Device::Cpu);
+            let mut logits = q_reg.detach().to_kind(Kind::Double);
+            if self.cfg.agent.boltzmann_region == BoltzmannRegion::Mask {
+                let m = self.action_mask(&hm).view([b as i64, (n * n) as i64]).index_select(1, &reg_t);
+                let empty = m.any_dim(1, true).logical_not();
+                logits = logits.masked_fill(&m.logical_or(&empty).logical_not(), f64::NEG_INFINITY);
+            }
+            let probs = logits.softmax(1, Kind::Double).to_device(Device::Cpu);
             let mut picks = Vec::with_capacity(b * k);
             let mut flat = Vec::with_capacity(b * k);
             for i in 0..b {

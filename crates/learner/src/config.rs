@@ -16,6 +16,16 @@ pub enum FailureTarget {
     Reward,
 }
 
+/// The pixels L1'' draws from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BoltzmannRegion {
+    /// every pixel of the action region (the original: mostly empty floor)
+    Action,
+    /// the action mask only (falls back to the region where a sample's mask is empty)
+    Mask,
+}
+
 /// What q2 sees.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -61,6 +71,9 @@ pub struct AgentConfig {
     pub failure_target: FailureTarget,
     /// k of L1'' (pixels drawn from softmax(q1) per sample, q1 trained towards max q2 there); 0 = off.
     pub boltzmann_pixels: usize,
+    /// Where L1'' draws its pixels: the whole action region (the original) or only the action
+    /// mask (heights above 5 mm dilated by 4 px, the simulator's default mask), where the agent acts.
+    pub boltzmann_region: BoltzmannRegion,
     pub q2_input: Q2Input,
     /// Redraw a pixel (≤ 10 times) whose crop has almost nothing in its centre.
     pub crop_check: bool,
@@ -87,6 +100,7 @@ impl Default for AgentConfig {
             augment_translation_std: 4.8,
             failure_target: FailureTarget::CorrectedQ2,
             boltzmann_pixels: 10,
+            boltzmann_region: BoltzmannRegion::Action,
             q2_input: Q2Input::MinusZ,
             crop_check: true,
         }
@@ -124,11 +138,6 @@ pub struct LearnerConfig {
     /// The initial weights of both output layers are multiplied by this.
     #[serde(default = "one")]
     pub head_init_scale: f64,
-    /// If set, both networks start out predicting this success probability everywhere (the
-    /// output layers' biases are set to its logit) instead of 0.5: a prior near the real
-    /// success rate of random grasps, so that failures are not first learned as surprises.
-    #[serde(default)]
-    pub initial_q: Option<f64>,
     #[serde(default)]
     pub agent: AgentConfig,
     #[serde(default)]
@@ -149,7 +158,6 @@ impl LearnerConfig {
             q2: Q2Config::paper(),
             input_scale: 1.0,
             head_init_scale: 1.0,
-            initial_q: None,
             agent: AgentConfig::default(),
             train: TrainConfig::default(),
         }
@@ -166,7 +174,6 @@ impl LearnerConfig {
             q2: Q2Config { rotations: 16, fields: vec![2, 4, 8, 8], first_kernel: 7, block_kernel: 5, crop: 32, primitives: 1 },
             input_scale: 20.0,
             head_init_scale: 0.05,
-            initial_q: None,
             agent: AgentConfig::default(),
             train: TrainConfig::default(),
         }
@@ -185,11 +192,6 @@ impl LearnerConfig {
         let a = &self.agent;
         if !(a.train_tau > 0.0 && a.test_tau > 0.0) {
             return bad("agent: temperatures must be > 0".into());
-        }
-        if let Some(p) = self.initial_q {
-            if !(p > 0.0 && p < 1.0) {
-                return bad(format!("initial_q must lie in (0, 1), got {p}"));
-            }
         }
         if a.batch == 0 || a.buffer == 0 || !(a.lr > 0.0) {
             return bad("agent: batch, buffer and lr must be > 0".into());

@@ -331,3 +331,21 @@ fn q2_angle_shift_follows_the_grasp_angle_convention() {
     assert!(spread > 1e-3, "q2 gives no angle structure on a bar ({spread})");
     assert!(err(2) < 0.25 * err(6), "shift +2 error {} vs −2 error {}; v0 {v0:?} v45 {v45:?}", err(2), err(6));
 }
+
+/// The agent's tensor action mask (used to aim L1'' at the mask) is the simulator's mask.
+#[test]
+fn agent_mask_matches_the_simulator_mask() {
+    let view = sim::SimConfig::default().view;
+    let agent = tiny(view.pixels, view.action_border, 10);
+    let map = random_map(view.pixels, 4);
+    // Some pixels below the threshold, some above, and a tall spot outside the action region.
+    let mut map: Vec<f32> = map.iter().map(|v| v - 0.02).collect();
+    map[3 * view.pixels + 3] = 0.1;
+    let grid = Grid { rows: view.pixels, cols: view.pixels, data: map.clone() };
+    let want = sim::mask::action_mask(&grid, &view, 0.005, 4);
+    let got = agent.action_mask(&agent.heightmaps(&[map.as_slice()]));
+    let got = Vec::<bool>::try_from(&got.flatten(0, -1)).unwrap();
+    assert_eq!(got.iter().filter(|v| **v).count(), want.data.iter().filter(|v| **v).count());
+    assert!(want.data.iter().any(|v| *v) && want.data.iter().any(|v| !*v), "test map must be partly masked");
+    assert_eq!(got, want.data);
+}

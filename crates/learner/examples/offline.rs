@@ -1,0 +1,110 @@
+//! Development diagnostic: can the networks learn the grasp function from a fixed set of random
+//! grasps, given enough SGD steps? Collects TRAIN + HELD random grasps, trains on the first set
+//! (with the usual augmentation and loss), and reports on the held-out set, every few hundred
+//! steps: the AUC of q2(executed angle) and of q1(executed pixel) against the reward.
+//!
+//! cargo run --release --example offline -- TRAIN HELD STEPS SEED [OBJECTS_DIR|-] [LEARNER_TOML|-] [SIM_TOML]
+
+use learner::augment::sample_augment;
+use learner::replay::{Grasp, ReplayBuffer};
+use learner::{Agent, LearnerConfig};
+use rand::SeedableRng;
+use sim::{BinPickingEnv, GraspAction, GraspEnv, SimConfig};
+use tch::{Kind, Tensor};
+
+fn auc(scores: &[f32], labels: &[bool]) -> f64 {
+    let (mut num, mut den) = (0.0, 0.0);
+    for (i, &si) in scores.iter().enumerate() {
+        if !labels[i] {
+            continue;
+        }
+        for (j, &sj) in scores.iter().enumerate() {
+            if labels[j] {
+                continue;
+            }
+            den += 1.0;
+            num += if si > sj { 1.0 } else if si == sj { 0.5 } else { 0.0 };
+        }
+    }
+    num / f64::max(den, 1.0)
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let a: Vec<String> = std::env::args().collect();
+    let (ntrain, nheld, steps, seed): (usize, usize, usize, u64) = (a[1].parse()?, a[2].parse()?, a[3].parse()?, a[4].parse()?);
+    let objects = a.get(5).filter(|s| *s != "-").map(std::path::PathBuf::from);
+    let mut cfg = LearnerConfig::fast();
+    if let Some(p) = a.get(6).filter(|s| *s != "-") {
+        let over: toml::Value = toml::from_str(&std::fs::read_to_string(p)?)?;
+        let mut v = toml::Value::try_from(&cfg)?;
+        if let (toml::Value::Table(b), toml::Value::Table(o)) = (&mut v, over) {
+            for (k, val) in o {
+                match (b.get_mut(&k), val) {
+                    (Some(toml::Value::Table(bt)), toml::Value::Table(ot)) => bt.extend(ot),
+                    (_, val) => {
+                        b.insert(k, val);
+                    }
+                }
+            }
+        }
+        cfg = v.try_into()?;
+    }
+    let sim: SimConfig = match a.get(7) {
+        Some(p) => toml::from_str(&std::fs::read_to_string(p)?)?,
+        None => SimConfig::default(),
+    };
+    tch::set_num_threads(std::env::var("SYMGRASP_THREADS").ok().and_then(|s| s.parse().ok()).unwrap_or(1));
+    tch::manual_seed(seed as i64);
+    let mut env = BinPickingEnv::new(sim.with_objects(objects))?;
+    let view = *env.view();
+    let mut agent = Agent::new(&cfg, view.pixels, view.action_border, tch::Device::Cpu)?;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let mut grasps = Vec::new();
+    let mut ep = seed * 10_000;
+    env.reset(ep)?;
+    while grasps.len() < ntrain + nheld {
+        if env.done().is_some() {
+            ep += 1;
+            env.reset(ep)?;
+        }
+        let hm = env.observe().heightmap.data.clone();
+        let mask = env.action_mask();
+        let c = agent.select(&hm, &mask, 1.0, true, &mut rng)?;
+        let o = env.step(GraspAction { row: c.row as f32, col: c.col as f32, theta: c.angle as f32 * std::f32::consts::PI / 8.0 })?;
+        grasps.push(Grasp { heightmap: hm, side: view.pixels, row: c.row, col: c.col, angle: c.angle, reward: o.reward });
+    }
+    let (train, held) = grasps.split_at(ntrain);
+    let pos = |g: &[Grasp]| g.iter().filter(|x| x.reward > 0.0).count();
+    println!("{{\"train\":{ntrain},\"train_success\":{},\"held\":{nheld},\"held_success\":{}}}", pos(train), pos(held));
+    let mut buf = ReplayBuffer::new(100_000);
+    let ac = cfg.agent.clone();
+    for g in train {
+        let augs: Vec<_> = (0..ac.augment_copies)
+            .map(|_| sample_augment(&mut rng, view.pixels, view.action_border, g.row, g.col, ac.augment_translation_std, ac.augment_rotate, ac.augment_flip))
+            .collect();
+        buf.push(g.clone(), &augs);
+    }
+    let labels: Vec<bool> = held.iter().map(|g| g.reward > 0.0).collect();
+    for s in 0..=steps {
+        if s % (steps / 6).max(1) == 0 {
+            let (mut s1, mut s2) = (vec![], vec![]);
+            tch::no_grad(|| -> learner::Result<()> {
+                for g in held {
+                    let hm = agent.heightmaps(&[g.heightmap.as_slice()]);
+                    let q1 = agent.q1_map(&hm)?;
+                    s1.push(q1.double_value(&[0, 0, g.row as i64, g.col as i64]) as f32);
+                    let q2 = agent.q2_values(&agent.crops(&hm, &[(0, g.row, g.col)]))?;
+                    s2.push(q2.double_value(&[0, g.angle as i64]) as f32);
+                }
+                Ok(())
+            })?;
+            let m = Tensor::from_slice(&s2).mean(Kind::Float).double_value(&[]);
+            println!("{{\"step\":{s},\"auc_q1\":{:.3},\"auc_q2\":{:.3},\"mean_q2\":{m:.3}}}", auc(&s1, &labels), auc(&s2, &labels));
+        }
+        if s < steps {
+            let batch = buf.sample(&mut rng, ac.batch, 0, 8);
+            agent.sgd_step(&batch, &mut rng)?;
+        }
+    }
+    Ok(())
+}
