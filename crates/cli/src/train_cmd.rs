@@ -225,6 +225,9 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
 pub struct BenchTrainArgs {
     #[arg(long, default_value = "fast")]
     pub preset: String,
+    /// TOML file overriding learner settings of the preset (as for `train`)
+    #[arg(long)]
+    pub learner_config: Option<PathBuf>,
     /// grasps timed (after the warm-up)
     #[arg(long, default_value_t = 20)]
     pub grasps: usize,
@@ -239,7 +242,7 @@ pub struct BenchTrainArgs {
 }
 
 pub fn bench_train(args: &BenchTrainArgs, threads: usize) -> Result<()> {
-    let mut learner = LearnerConfig::preset(&args.preset)?;
+    let mut learner = learner_config(&args.preset, args.learner_config.as_deref())?;
     // Learning from the first grasp, so every timed grasp has its SGD step.
     learner.agent.random_grasps = 0;
     learner.agent.training_offset = 0;
