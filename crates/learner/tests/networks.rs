@@ -22,8 +22,9 @@ fn paper_parameter_counts() {
 
 #[test]
 fn q1_is_d4_equivariant_end_to_end() {
-    // Seeded: unseeded weights and inputs once read 1.14e-5 (f32 rounding through the deep
-    // UNet, at the bound), which made this test fail now and then.
+    // f32 rounding through the paper's deep UNet reads 1.0e-5 to 1.2e-5 (it varies with
+    // libtorch's threaded reduction order even when seeded), so the bound is 1e-4: still four
+    // orders of magnitude below the O(0.1) relative error of a broken symmetry.
     tch::manual_seed(0);
     for cfg in [small_q1(), Q1Config::paper()] {
         let q1 = Q1Net::new(&cfg, Device::Cpu, ConvMode::Equivariant).unwrap();
@@ -31,7 +32,7 @@ fn q1_is_d4_equivariant_end_to_end() {
         let t = FieldType::trivial(&d4, 1).unwrap();
         let x = Tensor::rand([2, 1, 32, 32], (Kind::Float, Device::Cpu)) * 0.1;
         let err = tch::no_grad(|| exact_equivariance_error(&t, &t, &x, &|x| q1.forward(x)).unwrap());
-        assert!(err <= 1e-5, "q1 {:?}: {err:e}", cfg.fields);
+        assert!(err <= 1e-4, "q1 {:?}: {err:e}", cfg.fields);
     }
 }
 
