@@ -60,28 +60,8 @@ pub struct TrainArgs {
 pub fn learner_config(preset: &str, file: Option<&Path>) -> Result<LearnerConfig> {
     let base = LearnerConfig::preset(preset)?;
     let Some(p) = file else { return Ok(base) };
-    // Overrides are merged field by field onto the preset.
     let text = std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
-    let over: toml::Value = toml::from_str(&text).with_context(|| format!("{}: not TOML", p.display()))?;
-    let mut v = toml::Value::try_from(&base)?;
-    merge(&mut v, over);
-    v.try_into().with_context(|| format!("{}: not a valid learner config", p.display()))
-}
-
-fn merge(base: &mut toml::Value, over: toml::Value) {
-    match (base, over) {
-        (toml::Value::Table(b), toml::Value::Table(o)) => {
-            for (k, v) in o {
-                match b.get_mut(&k) {
-                    Some(bv) => merge(bv, v),
-                    None => {
-                        b.insert(k, v);
-                    }
-                }
-            }
-        }
-        (b, o) => *b = o,
-    }
+    base.with_overrides(&text).with_context(|| p.display().to_string())
 }
 
 fn progress(total: usize, done: usize, hidden: bool) -> ProgressBar {

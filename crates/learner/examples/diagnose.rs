@@ -9,22 +9,6 @@ use learner::LearnerConfig;
 use sim::{BinPickingEnv, GraspAction, GraspEnv, SimConfig};
 use std::path::PathBuf;
 
-fn merge(base: &mut toml::Value, over: toml::Value) {
-    match (base, over) {
-        (toml::Value::Table(b), toml::Value::Table(o)) => {
-            for (k, v) in o {
-                match b.get_mut(&k) {
-                    Some(bv) => merge(bv, v),
-                    None => {
-                        b.insert(k, v);
-                    }
-                }
-            }
-        }
-        (b, o) => *b = o,
-    }
-}
-
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let a: Vec<String> = std::env::args().collect();
     let out = PathBuf::from(&a[1]);
@@ -35,10 +19,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let objects = a.get(6).filter(|s| !s.is_empty() && *s != "-").map(PathBuf::from);
     let mut learner = LearnerConfig::fast();
     if let Some(p) = a.get(7).filter(|s| *s != "-") {
-        let over: toml::Value = toml::from_str(&std::fs::read_to_string(p)?)?;
-        let mut v = toml::Value::try_from(&learner)?;
-        merge(&mut v, over);
-        learner = v.try_into()?;
+        learner = learner.with_overrides(&std::fs::read_to_string(p)?)?;
     }
     let threads: i32 = std::env::var("SYMGRASP_THREADS").ok().and_then(|s| s.parse().ok()).unwrap_or(1);
     tch::set_num_threads(threads);
@@ -69,21 +50,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let c = t.agent.select(&obs.heightmap.data, &mask, t.agent.cfg.agent.test_tau, false, &mut rng)?;
                 let theta = c.angle as f32 * std::f32::consts::PI / t.agent.angles() as f32;
                 let id = *obs.ids.get(c.row, c.col);
-                let mut ang_err = None;
-                if id != 0 {
-                    let pts: Vec<(f32, f32)> = (0..obs.ids.rows)
-                        .flat_map(|r| (0..obs.ids.cols).map(move |cc| (r, cc)))
-                        .filter(|&(r, cc)| *obs.ids.get(r, cc) == id)
-                        .map(|(r, cc)| (r as f32, cc as f32))
-                        .collect();
-                    let (_, _, major) = sim::grid::principal_axis(&pts);
-                    let minor = major + std::f32::consts::FRAC_PI_2;
-                    let mut d = (theta - minor).rem_euclid(std::f32::consts::PI);
-                    if d > std::f32::consts::FRAC_PI_2 {
-                        d = std::f32::consts::PI - d;
-                    }
-                    ang_err = Some(d.to_degrees());
-                }
+                let ang_err = if id == 0 { None } else { sim::grid::minor_axis_error(&obs.ids, id, theta).map(f32::to_degrees) };
                 let o = env.step(GraspAction { row: c.row as f32, col: c.col as f32, theta })?;
                 let s = o.report.success as usize;
                 succ += s;

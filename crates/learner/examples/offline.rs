@@ -35,19 +35,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let objects = a.get(5).filter(|s| *s != "-").map(std::path::PathBuf::from);
     let mut cfg = LearnerConfig::fast();
     if let Some(p) = a.get(6).filter(|s| *s != "-") {
-        let over: toml::Value = toml::from_str(&std::fs::read_to_string(p)?)?;
-        let mut v = toml::Value::try_from(&cfg)?;
-        if let (toml::Value::Table(b), toml::Value::Table(o)) = (&mut v, over) {
-            for (k, val) in o {
-                match (b.get_mut(&k), val) {
-                    (Some(toml::Value::Table(bt)), toml::Value::Table(ot)) => bt.extend(ot),
-                    (_, val) => {
-                        b.insert(k, val);
-                    }
-                }
-            }
-        }
-        cfg = v.try_into()?;
+        cfg = cfg.with_overrides(&std::fs::read_to_string(p)?)?;
     }
     let sim: SimConfig = match a.get(7) {
         Some(p) => toml::from_str(&std::fs::read_to_string(p)?)?,

@@ -178,14 +178,16 @@ impl Agent {
         }
     }
 
-    /// The action mask of heightmaps (B, 1, side, side), as the simulator's default makes it:
-    /// pixels within 4 px (Euclidean) of a height above 5 mm, heights inside the action region only.
+    /// The action mask of heightmaps (B, 1, side, side), as the simulator's default makes it
+    /// (`sim::mask::action_mask` with the default episode threshold and dilation): pixels within
+    /// the dilation (Euclidean) of a height above the threshold, heights inside the action region only.
     pub fn action_mask(&self, hm: &Tensor) -> Tensor {
+        let episode = sim::config::EpisodeConfig::default();
         let (n, b) = (self.side as i64, self.border as i64);
         let inner = Tensor::zeros([n, n], (Kind::Float, self.device));
         let _ = inner.narrow(0, b, n - 2 * b).narrow(1, b, n - 2 * b).fill_(1.0);
-        let above = hm.gt(0.005).to_kind(Kind::Float) * &inner;
-        let d = 4i64;
+        let above = hm.gt(episode.mask_threshold as f64).to_kind(Kind::Float) * &inner;
+        let d = episode.mask_dilation as i64;
         let disk: Vec<f32> = (-d..=d).flat_map(|r| (-d..=d).map(move |c| if r * r + c * c <= d * d { 1.0 } else { 0.0 })).collect();
         let k = Tensor::from_slice(&disk).view([1, 1, 2 * d + 1, 2 * d + 1]).to_device(self.device);
         above.conv2d(&k, None::<Tensor>, [1, 1], [d, d], [1, 1], 1).gt(0.5).logical_and(&inner.gt(0.5))

@@ -187,6 +187,15 @@ impl LearnerConfig {
         }
     }
 
+    /// This configuration with the keys of a TOML text merged over it, table by table (keys it
+    /// does not give keep their values): how ablations and variants are written.
+    pub fn with_overrides(&self, toml_text: &str) -> Result<Self> {
+        let over: toml::Value = toml::from_str(toml_text).map_err(|e| LearnError::Config(format!("not TOML: {e}")))?;
+        let mut v = toml::Value::try_from(self).map_err(|e| LearnError::Config(e.to_string()))?;
+        merge(&mut v, over);
+        v.try_into().map_err(|e: toml::de::Error| LearnError::Config(e.to_string()))
+    }
+
     pub fn validate(&self, heightmap_side: usize) -> Result<()> {
         let bad = |m: String| Err(LearnError::Config(m));
         let a = &self.agent;
@@ -210,5 +219,22 @@ impl LearnerConfig {
             return bad("train: eval_every and checkpoint_every must be ≥ 1".into());
         }
         Ok(())
+    }
+}
+
+/// Merges `over` into `base`: tables key by key, recursively; anything else is replaced.
+fn merge(base: &mut toml::Value, over: toml::Value) {
+    match (base, over) {
+        (toml::Value::Table(b), toml::Value::Table(o)) => {
+            for (k, v) in o {
+                match b.get_mut(&k) {
+                    Some(bv) => merge(bv, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (b, o) => *b = o,
     }
 }

@@ -45,14 +45,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let k: usize = rng.random_range(0..8);
         let theta = k as f32 * pi / 8.0;
         let id = *obs.ids.get(r, c);
-        let b = if id == 0 {
-            0
-        } else {
-            let pts: Vec<(f32, f32)> = (0..obs.ids.rows).flat_map(|rr| (0..obs.ids.cols).map(move |cc| (rr, cc))).filter(|&(rr, cc)| *obs.ids.get(rr, cc) == id).map(|(rr, cc)| (rr as f32, cc as f32)).collect();
-            let (_, _, major) = sim::grid::principal_axis(&pts);
-            let mut d = (theta - major - pi / 2.0).rem_euclid(pi);
-            if d > pi / 2.0 { d = pi - d; }
-            if d.to_degrees() < 25.0 { 1 } else { 2 }
+        let b = match (id != 0).then(|| sim::grid::minor_axis_error(&obs.ids, id, theta)).flatten() {
+            None => 0,
+            Some(e) if e.to_degrees() < 25.0 => 1,
+            Some(_) => 2,
         };
         let o = env.step(GraspAction { row: r as f32, col: c as f32, theta })?;
         n[b] += 1;
