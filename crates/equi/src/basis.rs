@@ -127,7 +127,10 @@ pub fn kernel_basis_with(
     if k == 0 {
         return Err(EquiError::Basis { key, msg: "kernel size must be at least 1".into() });
     }
-    let basis = Arc::new(build(r_in, r_out, k, rings, key.clone())?);
+    // The eigen- and singular-vector solvers return different (equally valid) bases of a
+    // degenerate space depending on libtorch's thread count; one thread makes the basis, and
+    // so the meaning of saved coefficients and of a seeded initialisation, the same everywhere.
+    let basis = Arc::new(build_single_threaded(r_in, r_out, k, rings, key.clone())?);
     cache().lock().unwrap_or_else(|e| e.into_inner()).insert(key, basis.clone());
     Ok(basis)
 }
@@ -177,6 +180,18 @@ fn equivariant_coefficients(r_in: &Representation, r_out: &Representation, fmax:
     let (evals, evecs) = p.linalg_eigh("L");
     let keep = evals.gt(0.5).nonzero().squeeze_dim(1);
     evecs.index_select(1, &keep).transpose(0, 1).contiguous().view([-1, jn as i64, d_o as i64, di as i64])
+}
+
+/// `build` with libtorch on one thread. The eigen- and singular-vector solvers return different
+/// (equally valid) bases of a degenerate space depending on the thread count; one thread makes
+/// the basis, and so the meaning of saved coefficients and of a seeded initialisation, the same
+/// whatever thread count a run uses.
+fn build_single_threaded(r_in: &Representation, r_out: &Representation, k: usize, rings: &RingSettings, key: String) -> Result<KernelBasis> {
+    let threads = tch::get_num_threads();
+    tch::set_num_threads(1);
+    let built = build(r_in, r_out, k, rings, key);
+    tch::set_num_threads(threads);
+    built
 }
 
 fn build(r_in: &Representation, r_out: &Representation, k: usize, rings: &RingSettings, key: String) -> Result<KernelBasis> {
@@ -239,4 +254,29 @@ fn build(r_in: &Representation, r_out: &Representation, k: usize, rings: &RingSe
     let basis = (basis * sign).to_kind(Kind::Float).contiguous();
     let data = Vec::<f32>::try_from(basis.flatten(0, -1)).map_err(|e| EquiError::Basis { key: key.clone(), msg: e.to_string() })?;
     Ok(KernelBasis { key, size, d_out: d_o, d_in: di, k, data })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The basis must not depend on the caller's thread count: a checkpoint stores coefficients
+    /// in basis coordinates, and a seeded initialisation draws them.
+    #[test]
+    fn basis_is_the_same_whatever_the_thread_count() {
+        let g = Group::cyclic(16).unwrap();
+        let reg = Representation::regular(&g);
+        let rings = RingSettings::e2cnn_default(5);
+        let before = tch::get_num_threads();
+        let mut built = Vec::new();
+        for threads in [2, 1] {
+            tch::set_num_threads(threads);
+            built.push(build_single_threaded(&reg, &reg, 5, &rings, "test".into()).unwrap());
+        }
+        tch::set_num_threads(before);
+        assert_eq!(tch::get_num_threads(), before, "the caller's thread count is restored");
+        assert_eq!(built[0].size, built[1].size);
+        let max_diff = built[0].data.iter().zip(&built[1].data).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(max_diff < 1e-5, "bases built under 2 and 1 threads differ by {max_diff}");
+    }
 }

@@ -62,6 +62,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         grasps.push(Grasp { heightmap: hm, side: view.pixels, row: c.row, col: c.col, angle: c.angle, reward: o.reward });
     }
     let (train, held) = grasps.split_at(ntrain);
+    // OFFLINE_ON_TRAIN=1 reports on the training grasps themselves: can the networks fit them?
+    let held = if std::env::var("OFFLINE_ON_TRAIN").is_ok() { train } else { held };
     let pos = |g: &[Grasp]| g.iter().filter(|x| x.reward > 0.0).count();
     println!("{{\"train\":{ntrain},\"train_success\":{},\"held\":{nheld},\"held_success\":{}}}", pos(train), pos(held));
     let mut buf = ReplayBuffer::new(100_000);
@@ -73,6 +75,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         buf.push(g.clone(), &augs);
     }
     let labels: Vec<bool> = held.iter().map(|g| g.reward > 0.0).collect();
+    let mut terms = Vec::new();
     for s in 0..=steps {
         if s % (steps / 6).max(1) == 0 {
             let (mut s1, mut s2) = (vec![], vec![]);
@@ -87,11 +90,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 Ok(())
             })?;
             let m = Tensor::from_slice(&s2).mean(Kind::Float).double_value(&[]);
-            println!("{{\"step\":{s},\"auc_q1\":{:.3},\"auc_q2\":{:.3},\"mean_q2\":{m:.3}}}", auc(&s1, &labels), auc(&s2, &labels));
+            let n = terms.len().max(1) as f64;
+            let mean = |f: &dyn Fn(&learner::agent::LossTerms) -> f64| terms.iter().map(f).sum::<f64>() / n;
+            let (l1, lb, l2) = (mean(&|t| t.l1), mean(&|t| t.l1_boltzmann), mean(&|t| t.l2));
+            terms.clear();
+            println!("{{\"step\":{s},\"auc_q1\":{:.3},\"auc_q2\":{:.3},\"mean_q2\":{m:.3},\"l1\":{l1:.4},\"l1b\":{lb:.4},\"l2\":{l2:.4}}}", auc(&s1, &labels), auc(&s2, &labels));
         }
         if s < steps {
             let batch = buf.sample(&mut rng, ac.batch, 0, 8);
-            agent.sgd_step(&batch, &mut rng)?;
+            terms.push(agent.sgd_step(&batch, &mut rng)?);
         }
     }
     Ok(())

@@ -173,8 +173,14 @@ impl LearnerConfig {
             q1_downsample: 2,
             q2: Q2Config { rotations: 16, fields: vec![2, 4, 8, 8], first_kernel: 7, block_kernel: 5, crop: 32, primitives: 1 },
             input_scale: 20.0,
-            head_init_scale: 0.05,
-            agent: AgentConfig::default(),
+            // Zeroed output layers: both networks start at exactly Q = 0.5 on any input. With
+            // small random heads the untrained q2 read anywhere from 0.15 to 0.97 on real crops
+            // (saturated sigmoids, tiny gradients, failure targets near 1).
+            head_init_scale: 0.0,
+            // Adam moves every parameter by about lr per step, so a network with ~1/100 of the
+            // paper's parameters changes its function far less per step at the paper's 1e-4;
+            // 1e-3 was measured to learn where 1e-4 stayed flat (README, "fast preset").
+            agent: AgentConfig { lr: 1e-3, ..AgentConfig::default() },
             train: TrainConfig::default(),
         }
     }

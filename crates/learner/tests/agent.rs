@@ -17,6 +17,8 @@ fn tiny(side: usize, border: usize, k: usize) -> Agent {
     cfg.q1_downsample = 1;
     cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1 };
     cfg.agent.boltzmann_pixels = k;
+    // Random output layers: the fast preset zeroes them, which would make every Q exactly 0.5.
+    cfg.head_init_scale = 1.0;
     Agent::new(&cfg, side, border, Device::Cpu).unwrap()
 }
 
@@ -248,6 +250,7 @@ fn rotated_scene_rotates_q1_and_shifts_q2() {
         cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3 };
         cfg.q1_downsample = downsample;
         cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1 };
+        cfg.head_init_scale = 1.0; // zeroed heads would give constant maps, a check that cannot fail
         let agent = Agent::new(&cfg, side, 8, Device::Cpu).unwrap();
         let map = random_map(side, 6);
         let hm = agent.heightmaps(&[map.as_slice()]);
@@ -348,4 +351,20 @@ fn agent_mask_matches_the_simulator_mask() {
     assert_eq!(got.iter().filter(|v| **v).count(), want.data.iter().filter(|v| **v).count());
     assert!(want.data.iter().any(|v| *v) && want.data.iter().any(|v| !*v), "test map must be partly masked");
     assert_eq!(got, want.data);
+}
+
+/// The fast preset's untrained networks are neutral on any input: Q = 0.5 at every pixel and
+/// angle, so the first policy is uniform and the first failure targets are not near 1.
+#[test]
+fn fast_preset_starts_at_one_half_everywhere() {
+    tch::manual_seed(11);
+    let agent = Agent::new(&LearnerConfig::fast(), 128, 16, Device::Cpu).unwrap();
+    let map: Vec<f32> = random_map(128, 4).iter().map(|v| v * 3.0).collect();
+    let hm = agent.heightmaps(&[map.as_slice()]);
+    let q1 = agent.q1_map(&hm).unwrap();
+    let q2 = agent.q2_values(&agent.crops(&hm, &[(0, 40, 70), (0, 64, 64)])).unwrap();
+    for (name, q) in [("q1", q1), ("q2", q2)] {
+        let dev = (q - 0.5).abs().max().double_value(&[]);
+        assert!(dev < 1e-6, "untrained {name} is {dev} away from 0.5");
+    }
 }

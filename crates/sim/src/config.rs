@@ -188,9 +188,11 @@ pub enum ZRule {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GripperConfig {
-    /// Maximum opening between the finger pads, metres (Robotiq 2F-85: 0.085).
+    /// Maximum opening between the finger pads, metres. The default 0.10 is the original KUKA
+    /// gripper's (original-implementation.md §1.6: about 9–10 cm, matching its 32-px z-strip).
     pub max_opening: f32,
-    /// Finger box: thickness along the closing axis, width across it, length.
+    /// Finger box: thickness along the closing axis, width across it, length. The default
+    /// fingers are 1 cm square, as the original KUKA gripper's finger links (0.01 × 0.01 × 0.08).
     pub finger_size: [f32; 3],
     pub finger_mass: f32,
     pub finger_friction: f32,
@@ -215,8 +217,8 @@ pub struct GripperConfig {
 impl Default for GripperConfig {
     fn default() -> Self {
         GripperConfig {
-            max_opening: 0.085,
-            finger_size: [0.01, 0.022, 0.05],
+            max_opening: 0.10,
+            finger_size: [0.01, 0.01, 0.05],
             finger_mass: 0.1,
             finger_friction: 1.0,
             finger_force: 10.0,

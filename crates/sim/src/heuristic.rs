@@ -15,15 +15,16 @@ use crate::gripper::Gripper;
 pub struct Heuristic {
     /// Objects with fewer visible pixels are ignored.
     pub min_pixels: usize,
-    /// Widest object extent along the closing direction the gripper should try, metres.
-    pub max_width: f32,
+    /// The widest object extent along the closing direction it tries is the gripper's maximum
+    /// opening less this margin, metres (room for the fingers to land beside the object).
+    pub width_margin: f32,
     /// Finger footprints must lie this far below the grasp height, metres.
     pub clearance: f32,
 }
 
 impl Default for Heuristic {
     fn default() -> Self {
-        Heuristic { min_pixels: 15, max_width: 0.078, clearance: 0.005 }
+        Heuristic { min_pixels: 15, width_margin: 0.007, clearance: 0.005 }
     }
 }
 
@@ -93,7 +94,7 @@ impl Heuristic {
                         .filter(|(r, cc2)| ((cc2 - cc) * c - (r - cr) * s).abs() <= wide + 1.0)
                         .map(|(r, cc2)| (r - cr) * c + (cc2 - cc) * s)
                         .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
-                    if !(lo.is_finite() && (hi - lo + 1.0) * res <= self.max_width && lo < 0.0 && hi > 0.0) {
+                    if !(lo.is_finite() && (hi - lo + 1.0) * res <= g.max_opening - self.width_margin && lo < 0.0 && hi > 0.0) {
                         continue;
                     }
                     let z = grasp_height(&obs.heightmap, cr, cc, theta, &g.z_rule);

@@ -1,4 +1,4 @@
-//! The built-in object generator: graspable everyday-sized shapes for an 8.5 cm gripper.
+//! The built-in object generator: graspable everyday-sized shapes (each fits an 8.5 cm opening).
 //! Sizes follow physics-notes §1 (the set that gave the heuristic 91–94 %).
 
 use rand::Rng;

@@ -96,11 +96,11 @@ fn grasp_on_empty_floor_fails_and_closes_empty() {
     assert_eq!(env.objects_left(), 1);
 }
 
-/// θ = 0 closes along world x (image rows): a box 3 cm along x and 10 cm along y (wider than
-/// the 8.5 cm opening) is grasped at θ = 0 and cannot be at θ = π/2.
+/// θ = 0 closes along world x (image rows): a box 3 cm along x and 12 cm along y (wider than
+/// the 10 cm opening) is grasped at θ = 0 and cannot be at θ = π/2.
 #[test]
 fn grasp_angle_convention_is_physical() {
-    let b = box_shape(0.03, 0.10, 0.04);
+    let b = box_shape(0.03, 0.12, 0.04);
     let pose = Pose::from_translation(Vector::new(0.0, 0.0, 0.02));
     let mut env = env_with(&[(b.clone(), pose)]);
     let (r, c) = pixel(&env, 0.0, 0.0);
@@ -109,7 +109,7 @@ fn grasp_angle_convention_is_physical() {
 
     let mut env = env_with(&[(b.clone(), pose)]);
     let along = env.step(GraspAction { row: r, col: c, theta: FRAC_PI_2 }).unwrap();
-    assert!(!along.report.success, "θ = π/2 cannot close across 10 cm: {:?}", along.report);
+    assert!(!along.report.success, "θ = π/2 cannot close across 12 cm: {:?}", along.report);
 
     // The same box turned by +π/2 (yaw) is grasped at θ = π/2.
     let turned = Pose::from_parts(pose.translation, Rotation::from_rotation_z(FRAC_PI_2));
