@@ -17,8 +17,9 @@ fn tiny(side: usize, border: usize, k: usize) -> Agent {
     cfg.q1_downsample = 1;
     cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1 };
     cfg.agent.boltzmann_pixels = k;
-    // Random output layers: the fast preset zeroes them, which would make every Q exactly 0.5.
-    cfg.head_init_scale = 1.0;
+    // Small random output layers: the fast preset zeroes them, which would make every Q exactly
+    // 0.5; full-size ones saturate the sigmoids.
+    cfg.head_init_scale = 0.05;
     Agent::new(&cfg, side, border, Device::Cpu).unwrap()
 }
 
@@ -250,7 +251,7 @@ fn rotated_scene_rotates_q1_and_shifts_q2() {
         cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3 };
         cfg.q1_downsample = downsample;
         cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1 };
-        cfg.head_init_scale = 1.0; // zeroed heads would give constant maps, a check that cannot fail
+        cfg.head_init_scale = 0.05; // zeroed heads would give constant maps, a check that cannot fail
         let agent = Agent::new(&cfg, side, 8, Device::Cpu).unwrap();
         let map = random_map(side, 6);
         let hm = agent.heightmaps(&[map.as_slice()]);
@@ -259,14 +260,19 @@ fn rotated_scene_rotates_q1_and_shifts_q2() {
         let b = agent.q1_map(&hm).unwrap().rot90(1, [2, 3]);
         let err = (&a - &b).abs().max().double_value(&[]);
         assert!(err < 1e-5, "q1 (downsample {downsample}) rotation error {err}");
-        // Pixel (r, c) goes to (side−1−c, r) under rot90 (row→col).
+        // Pixel (r, c) goes to (side−1−c, r) under rot90 (row→col). A crop's centre lies half a
+        // pixel before its pixel (index crop/2), so the crop at (side−c, r) of the turned map is
+        // exactly the turned crop at (r, c): q2 must give the same values shifted by 4 angles.
         let (r, c) = (12usize, 19usize);
-        let q = values(&agent.q2_values(&agent.crops(&hm, &[(0, r, c)])).unwrap());
-        let q_turned = values(&agent.q2_values(&agent.crops(&turned, &[(0, side - 1 - c, r)])).unwrap());
+        let crop = agent.crops(&hm, &[(0, r, c)]);
+        let crop_turned = agent.crops(&turned, &[(0, side - c, r)]);
+        assert!((crop.rot90(1, [2, 3]) - &crop_turned).abs().max().double_value(&[]) < 1e-7, "the turned crop");
+        let q = values(&agent.q2_values(&crop).unwrap());
+        let q_turned = values(&agent.q2_values(&crop_turned).unwrap());
+        let spread = q.iter().copied().fold(f64::NEG_INFINITY, f64::max) - q.iter().copied().fold(f64::INFINITY, f64::min);
+        assert!(spread > 1e-4, "q2 values {q:?} do not depend on the angle: the check would be empty");
         for i in 0..8 {
-            // Crops are centred between pixels (index crop/2), so the turned crop is off by one
-            // pixel: the check is approximate on the smooth test map.
-            assert!((q_turned[(i + 4) % 8] - q[i]).abs() < 2e-2, "q2 angle {i}: {} vs {}", q_turned[(i + 4) % 8], q[i]);
+            assert!((q_turned[(i + 4) % 8] - q[i]).abs() < 1e-5, "q2 angle {i}: {} vs {}", q_turned[(i + 4) % 8], q[i]);
         }
     }
 }
@@ -304,16 +310,17 @@ fn sgd_fits_a_fixed_batch() {
 }
 
 /// The direction of q2's angle shift matches the simulator's angle convention: a ridge turned
-/// by +45° (from the rows towards the columns, the direction θ grows in) must move q2's values
-/// by +2 angle indices. A 90° check cannot tell +4 from −4; this one tells +2 from −2.
+/// by +45° (from the rows towards the columns, the direction θ grows in) must move q2's
+/// preferred angle by +2 indices. A 90° check cannot tell +4 from −4; this one tells +2 from −2.
+/// (An untrained q2's values are too flat for the approximate 45° equivariance to order them
+/// reliably, so q2 is first taught one orientation.)
 #[test]
 fn q2_angle_shift_follows_the_grasp_angle_convention() {
     tch::manual_seed(5);
-    let mut cfg = LearnerConfig::fast();
-    cfg.head_init_scale = 1.0;
-    let agent = Agent::new(&cfg, 128, 16, Device::Cpu).unwrap();
-    let crop = cfg.q2.crop;
-    // A bar along direction φ: within 2.5 px of the line through the crop centre, 10 px long.
+    let mut agent = Agent::new(&LearnerConfig::fast(), 128, 16, Device::Cpu).unwrap();
+    let crop = agent.cfg.q2.crop;
+    // A smooth elongated bump along direction φ (Gaussian, σ 6 px along, 2 px across): smooth,
+    // so that its 45° turn is well represented on the pixel grid.
     let bar = |phi: f32| -> Tensor {
         let (dr, dc) = (phi.cos(), phi.sin());
         let centre = crop as f32 / 2.0 - 0.5;
@@ -322,17 +329,29 @@ fn q2_angle_shift_follows_the_grasp_angle_convention() {
                 let (r, c) = ((i / crop) as f32 - centre, (i % crop) as f32 - centre);
                 let along = r * dr + c * dc;
                 let across = -r * dc + c * dr;
-                if across.abs() < 2.5 && along.abs() < 10.0 { 0.04 } else { 0.0 }
+                0.04 * (-(along * along) / 72.0 - (across * across) / 8.0).exp()
             })
             .collect();
         Tensor::from_slice(&v).view([1, 1, crop as i64, crop as i64])
     };
+    // Teach q2 on the bar along the rows (φ = 0) that only θ = π/2 (index 4, closing across
+    // it) works. Equivariance must carry this to the turned bars: across a bar at φ = +45° is
+    // θ = 135° (index 6), across one at φ = −45° is θ = 45° (index 2). A mirrored angle
+    // convention would swap the two.
+    let target = Tensor::from_slice(&[0.0f32, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]).view([1, 8]);
+    for _ in 0..60 {
+        agent.opt2.zero_grad();
+        let loss = (agent.q2_values(&bar(0.0)).unwrap() - &target).square().sum(Kind::Float);
+        loss.backward();
+        agent.opt2.step();
+    }
+    let argmax = |v: &[f64]| (0..v.len()).max_by(|&a, &b| v[a].total_cmp(&v[b])).unwrap();
     let v0 = values(&agent.q2_values(&bar(0.0)).unwrap());
-    let v45 = values(&agent.q2_values(&bar(std::f32::consts::FRAC_PI_4)).unwrap());
-    let err = |shift: usize| (0..8).map(|i| (v45[(i + shift) % 8] - v0[i]).abs()).sum::<f64>();
-    let spread = v0.iter().copied().fold(f64::NEG_INFINITY, f64::max) - v0.iter().copied().fold(f64::INFINITY, f64::min);
-    assert!(spread > 1e-3, "q2 gives no angle structure on a bar ({spread})");
-    assert!(err(2) < 0.25 * err(6), "shift +2 error {} vs −2 error {}; v0 {v0:?} v45 {v45:?}", err(2), err(6));
+    let plus = values(&agent.q2_values(&bar(std::f32::consts::FRAC_PI_4)).unwrap());
+    let minus = values(&agent.q2_values(&bar(-std::f32::consts::FRAC_PI_4)).unwrap());
+    assert_eq!(argmax(&v0), 4, "q2 did not learn the taught bar: {v0:?}");
+    assert_eq!(argmax(&plus), 6, "bar at +45°: {plus:?}");
+    assert_eq!(argmax(&minus), 2, "bar at −45°: {minus:?}");
 }
 
 /// The agent's tensor action mask (used to aim L1'' at the mask) is the simulator's mask.
