@@ -2,6 +2,10 @@
 //! became of them, split by whether the pixel was on an object and how far the angle was from
 //! the object's minor axis.
 //!
+//! With `PROBE_POLICY=centroid` (or `top`) the grasps are instead aimed, from the id image, at a
+//! random visible object's (or the highest object's) centroid across its minor axis: what the
+//! simulator gives for grasps that look right, without the heuristic's clearance checks.
+//!
 //! cargo run --release -p symgrasp-sim --example probe -- ATTEMPTS SEED [OBJECTS_DIR] [SIM_TOML]
 use rand::{Rng, SeedableRng};
 use sim::{BinPickingEnv, GraspAction, GraspEnv, SimConfig};
@@ -41,8 +45,29 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             env.reset(ep)?;
             continue;
         }
-        let (r, c) = cand[rng.random_range(0..cand.len())];
-        let k: usize = rng.random_range(0..8);
+        let (mut r, mut c) = cand[rng.random_range(0..cand.len())];
+        let mut k: usize = rng.random_range(0..8);
+        // PROBE_POLICY=centroid: a random visible object's centroid, across its minor axis (the
+        // heuristic without its width and finger-clearance checks); =top: the same for the
+        // object under the highest masked pixel. Both use the id image a learner never sees.
+        if let Ok(policy) = std::env::var("PROBE_POLICY") {
+            let target = if policy == "top" {
+                let &(tr, tc) = cand.iter().max_by(|a, b| obs.heightmap.get(a.0, a.1).total_cmp(obs.heightmap.get(b.0, b.1))).unwrap();
+                *obs.ids.get(tr, tc)
+            } else {
+                let ids: std::collections::BTreeSet<u16> = obs.ids.data.iter().copied().filter(|&i| i != 0).collect();
+                let ids: Vec<u16> = ids.into_iter().collect();
+                if ids.is_empty() { 0 } else { ids[rng.random_range(0..ids.len())] }
+            };
+            let pts: Vec<(f32, f32)> = (0..obs.ids.rows).flat_map(|rr| (0..obs.ids.cols).map(move |cc| (rr, cc))).filter(|&(rr, cc)| *obs.ids.get(rr, cc) == target && target != 0).map(|(rr, cc)| (rr as f32, cc as f32)).collect();
+            if pts.len() >= 15 {
+                let (mr, mc, major) = sim::grid::principal_axis(&pts);
+                r = mr.round() as usize;
+                c = mc.round() as usize;
+                let minor = (major + pi / 2.0).rem_euclid(pi);
+                k = ((minor / (pi / 8.0)).round() as usize) % 8;
+            }
+        }
         let theta = k as f32 * pi / 8.0;
         let id = *obs.ids.get(r, c);
         let b = match (id != 0).then(|| sim::grid::minor_axis_error(&obs.ids, id, theta)).flatten() {
