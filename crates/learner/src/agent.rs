@@ -107,7 +107,7 @@ impl Agent {
         q2.set_training(true);
         let a = &cfg.agent;
         let opt1 = Adam::new(q1.var_store(), a.lr, a.weight_decay, a.grad_clamp);
-        let opt2 = Adam::new(q2.var_store(), a.lr, a.weight_decay, a.grad_clamp);
+        let opt2 = Adam::new(q2.var_store(), a.q2_lr.unwrap_or(a.lr), a.weight_decay, a.grad_clamp);
         Ok(Agent { cfg: cfg.clone(), q1, q2, opt1, opt2, device, side, border })
     }
 

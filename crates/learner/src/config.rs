@@ -56,6 +56,8 @@ pub struct AgentConfig {
     pub training_offset: usize,
     pub exploration: Exploration,
     pub lr: f64,
+    /// q2's own Adam learning rate; `None`: `lr` (the paper: one rate for both).
+    pub q2_lr: Option<f64>,
     pub weight_decay: f64,
     pub grad_clamp: f64,
     pub batch: usize,
@@ -88,6 +90,7 @@ impl Default for AgentConfig {
             training_offset: 20,
             exploration: Exploration::Boltzmann,
             lr: 1e-4,
+            q2_lr: None,
             weight_decay: 1e-5,
             grad_clamp: 1.0,
             batch: 8,
@@ -208,8 +211,8 @@ impl LearnerConfig {
         if !(a.train_tau > 0.0 && a.test_tau > 0.0) {
             return bad("agent: temperatures must be > 0".into());
         }
-        if a.batch == 0 || a.buffer == 0 || !(a.lr > 0.0) {
-            return bad("agent: batch, buffer and lr must be > 0".into());
+        if a.batch == 0 || a.buffer == 0 || !(a.lr > 0.0) || a.q2_lr.is_some_and(|l| !(l > 0.0)) {
+            return bad("agent: batch, buffer, lr and q2_lr must be > 0".into());
         }
         if self.q1_downsample == 0 || heightmap_side % (self.q1_downsample << (self.q1.fields.len())) != 0 {
             return bad(format!(

@@ -387,3 +387,20 @@ fn fast_preset_starts_at_one_half_everywhere() {
         assert!(dev < 1e-6, "untrained {name} is {dev} away from 0.5");
     }
 }
+
+/// `agent.q2_lr` gives q2 its own Adam rate; without it both networks use `agent.lr`; a
+/// non-positive one is refused by name.
+#[test]
+fn q2_can_have_its_own_learning_rate() {
+    let mut cfg = LearnerConfig::paper();
+    cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3 };
+    cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1 };
+    let same = Agent::new(&cfg, 32, 8, Device::Cpu).unwrap();
+    assert_eq!((same.opt1.lr, same.opt2.lr), (cfg.agent.lr, cfg.agent.lr));
+    let cfg = cfg.with_overrides("[agent]\nlr = 1e-3\nq2_lr = 2e-4\n").unwrap();
+    let own = Agent::new(&cfg, 32, 8, Device::Cpu).unwrap();
+    assert_eq!((own.opt1.lr, own.opt2.lr), (1e-3, 2e-4));
+    let bad = cfg.with_overrides("[agent]\nq2_lr = 0.0\n").unwrap();
+    let e = Agent::new(&bad, 32, 8, Device::Cpu).err().expect("q2_lr = 0 must be refused").to_string();
+    assert!(e.contains("q2_lr"), "{e}");
+}
