@@ -7,7 +7,7 @@ use sim::Grid;
 use tch::{Device, Kind, Reduction, Tensor};
 
 use crate::adam::Adam;
-use crate::config::{BoltzmannRegion, FailureTarget, LearnerConfig, Q2Input};
+use crate::config::{BoltzmannRegion, FailureTarget, LearnerConfig, LossKind, Q2Input};
 use crate::error::{LearnError, Result};
 use crate::networks::{EquiNet, Q1Net, Q2Net};
 use crate::replay::Sample;
@@ -142,13 +142,18 @@ impl Agent {
 
     /// q1's map at heightmap resolution (B, 1, side, side).
     pub fn q1_map(&self, hm: &Tensor) -> Result<Tensor> {
+        Ok(self.q1_logits(hm)?.sigmoid())
+    }
+
+    /// The logits behind `q1_map` (nearest upsampling commutes with the sigmoid).
+    pub fn q1_logits(&self, hm: &Tensor) -> Result<Tensor> {
         let d = self.cfg.q1_downsample as i64;
         let hm = hm * self.cfg.input_scale;
         if d == 1 {
-            return Ok(self.q1.forward(&hm)?);
+            return Ok(self.q1.forward_logits(&hm)?);
         }
         let small = hm.avg_pool2d([d, d], [d, d], [0, 0], false, true, None::<i64>);
-        let q = self.q1.forward(&small)?;
+        let q = self.q1.forward_logits(&small)?;
         let n = self.side as i64;
         Ok(q.upsample_nearest2d([n, n], None, None))
     }
@@ -195,7 +200,12 @@ impl Agent {
 
     /// q2 values (N, angles) of primitive 0.
     pub fn q2_values(&self, crops: &Tensor) -> Result<Tensor> {
-        Ok(self.q2.forward(&(crops * self.cfg.input_scale))?.select(1, 0))
+        Ok(self.q2_logits(crops)?.sigmoid())
+    }
+
+    /// The logits behind `q2_values`.
+    pub fn q2_logits(&self, crops: &Tensor) -> Result<Tensor> {
+        Ok(self.q2.forward_logits(&(crops * self.cfg.input_scale))?.select(1, 0))
     }
 
     fn set_eval(&mut self, eval: bool) {
@@ -282,20 +292,30 @@ impl Agent {
         let b = batch.len();
         let maps: Vec<&[f32]> = batch.iter().map(|s| s.heightmap.as_slice()).collect();
         let hm = self.heightmaps(&maps);
-        let q1 = self.q1_map(&hm)?.view([b as i64, (n * n) as i64]);
+        let q1_logit = self.q1_logits(&hm)?.view([b as i64, (n * n) as i64]);
+        let q1 = q1_logit.sigmoid();
         let idx: Vec<i64> = batch.iter().map(|s| (s.row * n + s.col) as i64).collect();
         let idx_t = Tensor::from_slice(&idx).to_device(self.device).view([-1, 1]);
-        let q1_pred = q1.gather(1, &idx_t, false).view([-1]);
+        let q1_pred_logit = q1_logit.gather(1, &idx_t, false).view([-1]);
         let pix: Vec<(usize, usize, usize)> = batch.iter().enumerate().map(|(i, s)| (i, s.row, s.col)).collect();
-        let q2_all = self.q2_values(&self.crops(&hm, &pix))?; // (B, angles)
+        let q2_all_logit = self.q2_logits(&self.crops(&hm, &pix))?; // (B, angles)
+        let q2_all = q2_all_logit.sigmoid();
         let ang: Vec<i64> = batch.iter().map(|s| s.angle as i64).collect();
         let ang_t = Tensor::from_slice(&ang).to_device(self.device).view([-1, 1]);
-        let q2_pred = q2_all.gather(1, &ang_t, false).view([-1]);
+        let q2_pred_logit = q2_all_logit.gather(1, &ang_t, false).view([-1]);
+        let q2_pred = q2_pred_logit.sigmoid();
         let rewards: Vec<f32> = batch.iter().map(|s| s.reward).collect();
         let r = Tensor::from_slice(&rewards).to_device(self.device);
-        let huber = |a: &Tensor, t: &Tensor| a.smooth_l1_loss(t, Reduction::Mean, 1.0);
+        // The loss of a prediction (given as its logit) against a target in [0, 1]: the
+        // paper's Huber on Q = sigmoid(logit), or binary cross-entropy on the logit, whose
+        // gradient (Q − target) does not vanish when the sigmoid saturates.
+        let kind = self.cfg.agent.loss;
+        let huber = |logit: &Tensor, t: &Tensor| match kind {
+            LossKind::Huber => logit.sigmoid().smooth_l1_loss(t, Reduction::Mean, 1.0),
+            LossKind::CrossEntropy => logit.binary_cross_entropy_with_logits::<Tensor>(t, None, None, Reduction::Mean),
+        };
 
-        let l2 = huber(&q2_pred, &r);
+        let l2 = huber(&q2_pred_logit, &r);
         // L1': successes towards r; failures towards the best other angle of the current q2.
         let success: Vec<bool> = rewards.iter().map(|&v| v > 0.0).collect();
         let target = match self.cfg.agent.failure_target {
@@ -311,7 +331,7 @@ impl Agent {
             let sel: Vec<i64> = (0..b).filter(|&i| success[i] == want).map(|i| i as i64).collect();
             if !sel.is_empty() {
                 let s = Tensor::from_slice(&sel).to_device(self.device);
-                l1 = l1 + huber(&q1_pred.index_select(0, &s), &target.index_select(0, &s));
+                l1 = l1 + huber(&q1_pred_logit.index_select(0, &s), &target.index_select(0, &s));
             }
         }
         // L1'': q1 at k pixels drawn from softmax(q1) over the action region, towards max q2 there.
@@ -322,8 +342,8 @@ impl Agent {
                 .flat_map(|r| (self.border..n - self.border).map(move |c| r * n + c))
                 .collect();
             let reg_t = Tensor::from_slice(&region.iter().map(|&i| i as i64).collect::<Vec<_>>()).to_device(self.device);
-            let q_reg = q1.index_select(1, &reg_t); // (B, R)
-            let mut logits = q_reg.detach().to_kind(Kind::Double);
+            let q_reg_logit = q1_logit.index_select(1, &reg_t); // (B, R)
+            let mut logits = q1.index_select(1, &reg_t).detach().to_kind(Kind::Double);
             if self.cfg.agent.boltzmann_region == BoltzmannRegion::Mask {
                 let m = self.action_mask(&hm).view([b as i64, (n * n) as i64]).index_select(1, &reg_t);
                 let empty = m.any_dim(1, true).logical_not();
@@ -347,7 +367,7 @@ impl Agent {
                 Ok(self.q2_values(&self.crops(&hm, &picks))?.amax([1], false).clamp(0.0, 1.0))
             })?;
             let flat_t = Tensor::from_slice(&flat).to_device(self.device);
-            let pred = q_reg.view([-1]).index_select(0, &flat_t).clamp(0.0, 1.0);
+            let pred = q_reg_logit.view([-1]).index_select(0, &flat_t);
             lb = huber(&pred, &targets);
         }
         let total = &l1 + &lb + &l2;

@@ -36,6 +36,16 @@ pub enum Q2Input {
     Raw,
 }
 
+/// How every term of the loss compares a Q value with its target.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LossKind {
+    /// Huber (δ = 1) on Q = sigmoid(logit) (the paper).
+    Huber,
+    /// binary cross-entropy on the logit: its gradient does not vanish when Q saturates.
+    CrossEntropy,
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "kind")]
 pub enum Exploration {
@@ -71,6 +81,7 @@ pub struct AgentConfig {
     pub augment_flip: bool,
     pub augment_translation_std: f32,
     pub failure_target: FailureTarget,
+    pub loss: LossKind,
     /// k of L1'' (pixels drawn from softmax(q1) per sample, q1 trained towards max q2 there); 0 = off.
     pub boltzmann_pixels: usize,
     /// Where L1'' draws its pixels: the whole action region (the original) or only the action
@@ -102,6 +113,7 @@ impl Default for AgentConfig {
             augment_flip: true,
             augment_translation_std: 4.8,
             failure_target: FailureTarget::CorrectedQ2,
+            loss: LossKind::Huber,
             boltzmann_pixels: 10,
             boltzmann_region: BoltzmannRegion::Action,
             q2_input: Q2Input::MinusZ,

@@ -211,6 +211,11 @@ impl Q1Net {
     /// Q values (B, 1, H, W) in (0, 1) for heightmaps (B, 1, H, W); H and W must be divisible
     /// by 2^(levels−1).
     pub fn forward(&self, heightmap: &Tensor) -> Result<Tensor> {
+        Ok(self.forward_logits(heightmap)?.sigmoid())
+    }
+
+    /// The logits l1 − l0 behind `forward` (Q = sigmoid of them), for losses on logits.
+    pub fn forward_logits(&self, heightmap: &Tensor) -> Result<Tensor> {
         let div = 1i64 << (self.levels - 1);
         let x = input_tensor(heightmap, &self.in_type, "q1", |h, w| {
             (h % div != 0 || w % div != 0).then(|| format!("image size {h}×{w} must be divisible by {div}"))
@@ -232,7 +237,7 @@ impl Q1Net {
         let logits = self.head2.forward(&self.head_relu.forward(&self.head1.forward(&h)?)?)?;
         // two-way softmax, keep channel 1: sigmoid(l1 − l0)
         let l = &logits.tensor;
-        Ok((l.narrow(1, 1, 1) - l.narrow(1, 0, 1)).sigmoid())
+        Ok(l.narrow(1, 1, 1) - l.narrow(1, 0, 1))
     }
 }
 
@@ -343,6 +348,11 @@ impl Q2Net {
 
     /// Q values (B, primitives, angles) in (0, 1) for crops (B, 1, crop, crop).
     pub fn forward(&self, crop: &Tensor) -> Result<Tensor> {
+        Ok(self.forward_logits(crop)?.sigmoid())
+    }
+
+    /// The logits behind `forward` (Q = sigmoid of them), for losses on logits.
+    pub fn forward_logits(&self, crop: &Tensor) -> Result<Tensor> {
         let c = self.cfg.crop as i64;
         let x = input_tensor(crop, &self.in_type, "q2", |h, w| {
             (h != c || w != c).then(|| format!("crop must be {c}×{c}, got {h}×{w}"))
@@ -354,7 +364,7 @@ impl Q2Net {
         let out = self.head.forward(&h)?.tensor; // (B, 2·P·A, 1, 1)
         let (p, a) = (self.cfg.primitives as i64, self.cfg.angles() as i64);
         let l = out.view([-1, 2, p, a]);
-        Ok((l.select(1, 1) - l.select(1, 0)).sigmoid())
+        Ok(l.select(1, 1) - l.select(1, 0))
     }
 }
 

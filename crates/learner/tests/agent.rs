@@ -93,6 +93,49 @@ fn loss_terms_match_hand_computation() {
     assert!((t2.l1 - (mean(&succ) + mean(&fail0))).abs() < 1e-6);
 }
 
+/// The cross-entropy loss: L2 and L1' are binary cross-entropies of the same Q values and
+/// targets, and on a saturated Q its gradient stays finite where Huber's vanishes.
+#[test]
+fn cross_entropy_loss_matches_hand_computation_and_survives_saturation() {
+    use learner::config::LossKind;
+    let side = 32;
+    let mut agent = tiny(side, 8, 0);
+    agent.cfg.agent.loss = LossKind::CrossEntropy;
+    let batch: Vec<Sample> = (0..4)
+        .map(|i| Sample { heightmap: random_map(side, i), row: 10 + i as usize * 3, col: 20 - i as usize * 2, angle: (i as usize * 3) % 8, reward: if i % 2 == 0 { 1.0 } else { 0.0 } })
+        .collect();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(0);
+    let (_, terms) = agent.loss(&batch, &mut rng).unwrap();
+    let bce = |q: f64, t: f64| -(t * q.ln() + (1.0 - t) * (1.0 - q).ln());
+    let (mut l2, mut succ, mut fail) = (0.0, vec![], vec![]);
+    for s in &batch {
+        let hm = agent.heightmaps(&[s.heightmap.as_slice()]);
+        let q1 = values(&agent.q1_map(&hm).unwrap())[s.row * side + s.col];
+        let q2 = values(&agent.q2_values(&agent.crops(&hm, &[(0, s.row, s.col)])).unwrap());
+        l2 += bce(q2[s.angle], s.reward as f64) / batch.len() as f64;
+        if s.reward > 0.0 {
+            succ.push(bce(q1, 1.0));
+        } else {
+            let other = q2.iter().enumerate().filter(|(j, _)| *j != s.angle).map(|(_, v)| *v).fold(0.0, f64::max).clamp(0.0, 1.0);
+            fail.push(bce(q1, other));
+        }
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    assert!((terms.l2 - l2).abs() < 1e-5, "L2 {} vs {}", terms.l2, l2);
+    assert!((terms.l1 - (mean(&succ) + mean(&fail))).abs() < 1e-5, "L1' {} vs {}", terms.l1, mean(&succ) + mean(&fail));
+
+    // A logit of −30 (Q ≈ 1e-13) against a target of 1: Huber's gradient on the logit is
+    // ~1e-13, cross-entropy's is Q − 1 ≈ −1.
+    let logit = Tensor::from_slice(&[-30.0f32]).set_requires_grad(true);
+    let one = Tensor::from_slice(&[1.0f32]);
+    logit.binary_cross_entropy_with_logits::<Tensor>(&one, None, None, Reduction::Mean).backward();
+    let g_ce = logit.grad().double_value(&[0]);
+    let logit2 = Tensor::from_slice(&[-30.0f32]).set_requires_grad(true);
+    logit2.sigmoid().smooth_l1_loss(&one, Reduction::Mean, 1.0).backward();
+    let g_huber = logit2.grad().double_value(&[0]);
+    assert!((g_ce + 1.0).abs() < 1e-6 && g_huber.abs() < 1e-9, "gradients: cross-entropy {g_ce}, Huber {g_huber}");
+}
+
 /// L1'' with k = every pixel of the action region: the draw without replacement takes them
 /// all, so the term is the mean Huber loss between q1 and max_θ q2 over the whole region.
 #[test]
