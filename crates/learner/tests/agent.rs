@@ -45,32 +45,46 @@ fn values(t: &Tensor) -> Vec<f64> {
     Vec::<f64>::try_from(&t.to_kind(Kind::Double).flatten(0, -1)).unwrap()
 }
 
-/// L2 and L1' recomputed by hand from the networks' outputs: successes pull q1 to r, failures
-/// to the best *other* angle of q2 (clamped), each outcome averaged on its own, then summed.
+/// L1' and L2 recomputed by hand from the networks' outputs with the per-term loss `f(q, target)`:
+/// successes pull q1 to r, failures to the best *other* angle of q2 (clamped), each outcome
+/// averaged on its own, then summed. Returns (L1', L2, the successes' terms).
+fn hand_losses(agent: &Agent, batch: &[Sample], side: usize, f: impl Fn(f64, f64) -> f64) -> (f64, f64, Vec<f64>) {
+    let (mut l2, mut succ, mut fail) = (0.0, vec![], vec![]);
+    for s in batch {
+        let hm = agent.heightmaps(&[s.heightmap.as_slice()]);
+        let q1 = values(&agent.q1_map(&hm).unwrap())[s.row * side + s.col];
+        let q2 = values(&agent.q2_values(&agent.crops(&hm, &[(0, s.row, s.col)])).unwrap());
+        l2 += f(q2[s.angle], s.reward as f64) / batch.len() as f64;
+        if s.reward > 0.0 {
+            succ.push(f(q1, 1.0));
+        } else {
+            let other = q2.iter().enumerate().filter(|(j, _)| *j != s.angle).map(|(_, v)| *v).fold(0.0, f64::max).clamp(0.0, 1.0);
+            fail.push(f(q1, other));
+        }
+    }
+    (mean(&succ) + mean(&fail), l2, succ)
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+/// A batch of four grasps, two successes and two failures, at different pixels and angles.
+fn four_grasps(side: usize) -> Vec<Sample> {
+    (0..4)
+        .map(|i| Sample { heightmap: random_map(side, i), row: 10 + i as usize * 3, col: 20 - i as usize * 2, angle: (i as usize * 3) % 8, reward: if i % 2 == 0 { 1.0 } else { 0.0 } })
+        .collect()
+}
+
+/// L2 and L1' match the hand computation with Huber terms.
 #[test]
 fn loss_terms_match_hand_computation() {
     let side = 32;
     let agent = tiny(side, 8, 0);
-    let batch: Vec<Sample> = (0..4)
-        .map(|i| Sample { heightmap: random_map(side, i), row: 10 + i as usize * 3, col: 20 - i as usize * 2, angle: (i as usize * 3) % 8, reward: if i % 2 == 0 { 1.0 } else { 0.0 } })
-        .collect();
+    let batch = four_grasps(side);
     let mut rng = rand::rngs::StdRng::seed_from_u64(0);
     let (_, terms) = agent.loss(&batch, &mut rng).unwrap();
-    let (mut l2, mut succ, mut fail) = (0.0, vec![], vec![]);
-    for s in &batch {
-        let hm = agent.heightmaps(&[s.heightmap.as_slice()]);
-        let q1 = values(&agent.q1_map(&hm).unwrap())[s.row * side + s.col];
-        let q2 = values(&agent.q2_values(&agent.crops(&hm, &[(0, s.row, s.col)])).unwrap());
-        l2 += huber(q2[s.angle], s.reward as f64) / batch.len() as f64;
-        if s.reward > 0.0 {
-            succ.push(huber(q1, 1.0));
-        } else {
-            let other = q2.iter().enumerate().filter(|(j, _)| *j != s.angle).map(|(_, v)| *v).fold(0.0, f64::max).clamp(0.0, 1.0);
-            fail.push(huber(q1, other));
-        }
-    }
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
-    let l1 = mean(&succ) + mean(&fail);
+    let (l1, l2, succ) = hand_losses(&agent, &batch, side, huber);
     assert!((terms.l2 - l2).abs() < 1e-6, "L2 {} vs {}", terms.l2, l2);
     assert!((terms.l1 - l1).abs() < 1e-6, "L1' {} vs {}", terms.l1, l1);
     assert_eq!(terms.l1_boltzmann, 0.0);
@@ -101,28 +115,13 @@ fn cross_entropy_loss_matches_hand_computation_and_survives_saturation() {
     let side = 32;
     let mut agent = tiny(side, 8, 0);
     agent.cfg.agent.loss = LossKind::CrossEntropy;
-    let batch: Vec<Sample> = (0..4)
-        .map(|i| Sample { heightmap: random_map(side, i), row: 10 + i as usize * 3, col: 20 - i as usize * 2, angle: (i as usize * 3) % 8, reward: if i % 2 == 0 { 1.0 } else { 0.0 } })
-        .collect();
+    let batch = four_grasps(side);
     let mut rng = rand::rngs::StdRng::seed_from_u64(0);
     let (_, terms) = agent.loss(&batch, &mut rng).unwrap();
     let bce = |q: f64, t: f64| -(t * q.ln() + (1.0 - t) * (1.0 - q).ln());
-    let (mut l2, mut succ, mut fail) = (0.0, vec![], vec![]);
-    for s in &batch {
-        let hm = agent.heightmaps(&[s.heightmap.as_slice()]);
-        let q1 = values(&agent.q1_map(&hm).unwrap())[s.row * side + s.col];
-        let q2 = values(&agent.q2_values(&agent.crops(&hm, &[(0, s.row, s.col)])).unwrap());
-        l2 += bce(q2[s.angle], s.reward as f64) / batch.len() as f64;
-        if s.reward > 0.0 {
-            succ.push(bce(q1, 1.0));
-        } else {
-            let other = q2.iter().enumerate().filter(|(j, _)| *j != s.angle).map(|(_, v)| *v).fold(0.0, f64::max).clamp(0.0, 1.0);
-            fail.push(bce(q1, other));
-        }
-    }
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let (l1, l2, _) = hand_losses(&agent, &batch, side, bce);
     assert!((terms.l2 - l2).abs() < 1e-5, "L2 {} vs {}", terms.l2, l2);
-    assert!((terms.l1 - (mean(&succ) + mean(&fail))).abs() < 1e-5, "L1' {} vs {}", terms.l1, mean(&succ) + mean(&fail));
+    assert!((terms.l1 - l1).abs() < 1e-5, "L1' {} vs {}", terms.l1, l1);
 
     // A logit of −30 (Q ≈ 1e-13) against a target of 1: Huber's gradient on the logit is
     // ~1e-13, cross-entropy's is Q − 1 ≈ −1.
