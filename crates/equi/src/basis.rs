@@ -127,9 +127,6 @@ pub fn kernel_basis_with(
     if k == 0 {
         return Err(EquiError::Basis { key, msg: "kernel size must be at least 1".into() });
     }
-    // The eigen- and singular-vector solvers return different (equally valid) bases of a
-    // degenerate space depending on libtorch's thread count; one thread makes the basis, and
-    // so the meaning of saved coefficients and of a seeded initialisation, the same everywhere.
     let basis = Arc::new(build_single_threaded(r_in, r_out, k, rings, key.clone())?);
     cache().lock().unwrap_or_else(|e| e.into_inner()).insert(key, basis.clone());
     Ok(basis)

@@ -310,12 +310,12 @@ impl Agent {
         // paper's Huber on Q = sigmoid(logit), or binary cross-entropy on the logit, whose
         // gradient (Q − target) does not vanish when the sigmoid saturates.
         let kind = self.cfg.agent.loss;
-        let huber = |logit: &Tensor, t: &Tensor| match kind {
+        let term = |logit: &Tensor, t: &Tensor| match kind {
             LossKind::Huber => logit.sigmoid().smooth_l1_loss(t, Reduction::Mean, 1.0),
             LossKind::CrossEntropy => logit.binary_cross_entropy_with_logits::<Tensor>(t, None, None, Reduction::Mean),
         };
 
-        let l2 = huber(&q2_pred_logit, &r);
+        let l2 = term(&q2_pred_logit, &r);
         // L1': successes towards r; failures towards the best other angle of the current q2.
         let success: Vec<bool> = rewards.iter().map(|&v| v > 0.0).collect();
         let target = match self.cfg.agent.failure_target {
@@ -331,7 +331,7 @@ impl Agent {
             let sel: Vec<i64> = (0..b).filter(|&i| success[i] == want).map(|i| i as i64).collect();
             if !sel.is_empty() {
                 let s = Tensor::from_slice(&sel).to_device(self.device);
-                l1 = l1 + huber(&q1_pred_logit.index_select(0, &s), &target.index_select(0, &s));
+                l1 = l1 + term(&q1_pred_logit.index_select(0, &s), &target.index_select(0, &s));
             }
         }
         // L1'': q1 at k pixels drawn from softmax(q1) over the action region, towards max q2 there.
@@ -368,7 +368,7 @@ impl Agent {
             })?;
             let flat_t = Tensor::from_slice(&flat).to_device(self.device);
             let pred = q_reg_logit.view([-1]).index_select(0, &flat_t);
-            lb = huber(&pred, &targets);
+            lb = term(&pred, &targets);
         }
         let total = &l1 + &lb + &l2;
         let td = (q2_pred.detach() - &r).abs().mean(Kind::Float).double_value(&[]);

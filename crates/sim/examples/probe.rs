@@ -32,6 +32,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut coll = [0usize; 3];
     let mut dropped = [0usize; 3];
     let pi = std::f32::consts::PI;
+    let policy = std::env::var("PROBE_POLICY").ok();
     for _ in 0..attempts {
         if env.done().is_some() {
             ep += 1;
@@ -50,7 +51,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         // PROBE_POLICY=centroid: a random visible object's centroid, across its minor axis (the
         // heuristic without its width and finger-clearance checks); =top: the same for the
         // object under the highest masked pixel. Both use the id image a learner never sees.
-        if let Ok(policy) = std::env::var("PROBE_POLICY") {
+        // An object of fewer than 15 visible pixels (the heuristic's minimum) keeps the random grasp.
+        if let Some(policy) = &policy {
             let target = if policy == "top" {
                 let &(tr, tc) = cand.iter().max_by(|a, b| obs.heightmap.get(a.0, a.1).total_cmp(obs.heightmap.get(b.0, b.1))).unwrap();
                 *obs.ids.get(tr, tc)
@@ -59,7 +61,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let ids: Vec<u16> = ids.into_iter().collect();
                 if ids.is_empty() { 0 } else { ids[rng.random_range(0..ids.len())] }
             };
-            let pts: Vec<(f32, f32)> = (0..obs.ids.rows).flat_map(|rr| (0..obs.ids.cols).map(move |cc| (rr, cc))).filter(|&(rr, cc)| *obs.ids.get(rr, cc) == target && target != 0).map(|(rr, cc)| (rr as f32, cc as f32)).collect();
+            let pts = if target == 0 { vec![] } else { sim::grid::object_pixels(&obs.ids, target) };
             if pts.len() >= 15 {
                 let (mr, mc, major) = sim::grid::principal_axis(&pts);
                 r = mr.round() as usize;

@@ -132,15 +132,20 @@ pub fn principal_axis(points: &[(f32, f32)]) -> (f32, f32, f32) {
 /// None when no pixel carries `id`. A development measure (the agent never sees ids).
 pub fn minor_axis_error(ids: &Grid<u16>, id: u16, theta: f32) -> Option<f32> {
     use std::f32::consts::{FRAC_PI_2, PI};
-    let pts: Vec<(f32, f32)> = (0..ids.rows)
-        .flat_map(|r| (0..ids.cols).map(move |c| (r, c)))
-        .filter(|&(r, c)| ids[(r, c)] == id)
-        .map(|(r, c)| (r as f32, c as f32))
-        .collect();
+    let pts = object_pixels(ids, id);
     if pts.is_empty() {
         return None;
     }
     let (_, _, major) = principal_axis(&pts);
     let d = (theta - major - FRAC_PI_2).rem_euclid(PI);
     Some(if d > FRAC_PI_2 { PI - d } else { d })
+}
+
+/// The (row, col) positions of the pixels that carry `id` in an id image.
+pub fn object_pixels(ids: &Grid<u16>, id: u16) -> Vec<(f32, f32)> {
+    (0..ids.rows)
+        .flat_map(|r| (0..ids.cols).map(move |c| (r, c)))
+        .filter(|&(r, c)| ids[(r, c)] == id)
+        .map(|(r, c)| (r as f32, c as f32))
+        .collect()
 }

@@ -1,5 +1,5 @@
-//! A parallel-jaw gripper (by default the original KUKA gripper: 1-cm fingers, 10 cm opening): a kinematic palm and two dynamic fingers on
-//! force-limited prismatic motors. The palm has no collider of its own; the fingers are in
+//! A parallel-jaw gripper (by default the original KUKA gripper: 1-cm fingers, 10 cm
+//! opening): a kinematic palm and two dynamic fingers on force-limited prismatic motors. The palm has no collider of its own; the fingers are in
 //! their own collision group, so they touch the world but not each other.
 
 use rapier3d::prelude::*;
