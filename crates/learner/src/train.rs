@@ -132,11 +132,12 @@ impl Trainer {
         if run.exists() && std::fs::read_dir(run).map_err(|e| run_err(run, e))?.next().is_some() {
             return Err(run_err(run, "exists and is not empty (use --resume to continue it)"));
         }
-        std::fs::create_dir_all(run.join("models")).map_err(|e| run_err(run, e))?;
+        // Built before anything is written, so a refused learner or sim config leaves no folder.
         let text = toml::to_string(&cfg).map_err(|e| LearnError::Config(e.to_string()))?;
-        std::fs::write(run.join("config.toml"), text).map_err(|e| run_err(run, e))?;
         tch::manual_seed(cfg.learner.train.seed as i64);
         let mut t = Self::build(run, cfg, device)?;
+        std::fs::create_dir_all(run.join("models")).map_err(|e| run_err(run, e))?;
+        std::fs::write(run.join("config.toml"), text).map_err(|e| run_err(run, e))?;
         t.start_episode()?;
         Ok(t)
     }

@@ -155,3 +155,18 @@ fn adaptation_during_evaluation_is_undone() {
     assert_eq!(t.agent.opt1.step, step);
     let _ = std::fs::remove_dir_all(&run);
 }
+
+/// A refused learner or simulator config names its problem and leaves no run folder behind.
+#[test]
+fn refused_configs_leave_no_run_folder() {
+    let mut bad_learner = tiny_run(1);
+    bad_learner.learner.agent.q2_lr = Some(-1.0);
+    let mut bad_sim = tiny_run(1);
+    bad_sim.sim.objects.count = 0;
+    for (name, cfg, needle) in [("learner", bad_learner, "q2_lr"), ("sim", bad_sim, "objects.count")] {
+        let d = dir(&format!("refused-{name}"));
+        let e = Trainer::create(&d, cfg, Device::Cpu).err().expect("the config must be refused").to_string();
+        assert!(e.contains(needle), "{name}: {e}");
+        assert!(!d.exists(), "{name}: a refused run left {}", d.display());
+    }
+}
