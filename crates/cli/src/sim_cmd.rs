@@ -122,7 +122,7 @@ pub fn heuristic(args: &HeuristicArgs) -> Result<()> {
             "resets_settled": run.reset_settled,
             "episode_ends": run.episode_ends,
             "failed_closed_empty": run.failed_closed_empty,
-            "failed_stopped_by_force": run.failed_stopped_by_force,
+            "failed_blocked": run.failed_blocked,
             "collision_rate": run.collisions as f64 / run.attempts.max(1) as f64,
             "per_object": run.per_object.iter().map(|(k, s, n)| serde_json::json!({"object": k, "successes": s, "attempts": n})).collect::<Vec<_>>(),
         });

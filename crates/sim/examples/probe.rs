@@ -83,13 +83,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         s[b] += rep.success as usize;
         if !rep.success {
             empty[b] += rep.closed_empty as usize;
-            force[b] += rep.stopped_by_force as usize;
+            force[b] += rep.blocked as usize;
             coll[b] += rep.collision as usize;
             dropped[b] += (!rep.closed_empty) as usize;
         }
     }
     for (i, name) in ["off-object", "on, good angle", "on, bad angle"].iter().enumerate() {
-        println!("{name:16} n={:4} success={:.3} | failures: closed_empty={} held_but_lost={} stopped_by_force={} collision={}", n[i], s[i] as f32 / n[i].max(1) as f32, empty[i], dropped[i], force[i], coll[i]);
+        println!("{name:16} n={:4} success={:.3} | failures: closed_empty={} held_but_lost={} blocked={} collision={}", n[i], s[i] as f32 / n[i].max(1) as f32, empty[i], dropped[i], force[i], coll[i]);
     }
     let tot: usize = n.iter().sum();
     println!("all n={tot} success={:.3}", s.iter().sum::<usize>() as f32 / tot.max(1) as f32);

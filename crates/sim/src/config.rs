@@ -204,8 +204,9 @@ pub struct GripperConfig {
     pub descend_slow_speed: f32,
     /// The last part of the descent is slow.
     pub slow_zone: f32,
-    /// Stop descending when the fingers' vertical contact force exceeds this, N.
-    pub stop_force: f32,
+    /// Force limit of the vertical drive, N: what a finger landing on something presses with
+    /// before the descent gives up (the original's arm: position control, max force 200).
+    pub push_force: f32,
     pub lift_height: f32,
     pub lift_speed: f32,
     pub hold_s: f32,
@@ -227,7 +228,7 @@ impl Default for GripperConfig {
             descend_speed: 0.3,
             descend_slow_speed: 0.1,
             slow_zone: 0.03,
-            stop_force: 15.0,
+            push_force: 50.0,
             lift_height: 0.15,
             lift_speed: 0.3,
             hold_s: 0.25,
@@ -311,6 +312,9 @@ impl SimConfig {
         let g = &self.gripper;
         if !(g.max_opening > 0.01 && g.finger_force > 0.0 && g.close_speed > 0.0) {
             return bad("gripper: max_opening > 1 cm, finger_force > 0 and close_speed > 0 are required");
+        }
+        if !(g.push_force > 0.0 && g.push_force <= 1000.0) {
+            return bad("gripper.push_force must be in (0, 1000] N");
         }
         if g.finger_size.iter().any(|s| !(*s > 0.0)) {
             return bad("gripper.finger_size entries must be > 0");

@@ -1,4 +1,4 @@
-//! One grasp attempt: approach above the target, descend with a contact-force stop, close,
+//! One grasp attempt: approach above the target, descend on a force-limited drive, close,
 //! lift, and judge success by how far an object rose. Also the rule that turns the agent's
 //! (x, y, θ) into a grasp height, since the agent never outputs z.
 
@@ -22,8 +22,9 @@ pub struct GraspReport {
     pub collision: bool,
     pub hit_tray: bool,
     pub hit_objects: Vec<u16>,
-    /// The descent stopped early because the fingers pressed on something.
-    pub stopped_by_force: bool,
+    /// The descent ended early: a finger pressed on something with the drive's full force
+    /// and it did not give way.
+    pub blocked: bool,
     /// The fingers closed completely: nothing was between them.
     pub closed_empty: bool,
     /// Fingertip height aimed at, and reached.
@@ -34,26 +35,31 @@ pub struct GraspReport {
     pub steps: usize,
 }
 
-/// Contacts of the fingers this step: (vertical force in N, touched tray, touched object ids).
-fn finger_contacts(scene: &Scene, objects: &mut BTreeSet<u16>) -> (f32, bool) {
-    let dt = scene.world.integration_parameters.dt;
-    let mut vertical = 0.0;
-    let mut tray = false;
+/// How much further than its saturation stretch the drive may lag before the palm counts as
+/// blocked, metres.
+const BLOCK_MARGIN: f32 = 0.005;
+/// The palm has arrived when it is this close to its target, metres.
+const ARRIVED: f32 = 0.001;
+/// Steps for the contact to relax after a blocked descent (50 ms).
+const RELAX_STEPS: usize = 12;
+/// Steps the descent may take beyond the slow-speed travel time, for the palm to catch up.
+const SETTLE_STEPS: usize = 24;
+
+/// Records what the fingers touch this step: the tray, and the ids of objects.
+fn touch_report(scene: &Scene, objects: &mut BTreeSet<u16>, tray: &mut bool) {
     for fc in scene.gripper.finger_colliders {
         for pair in scene.world.narrow_phase.contact_pairs_with(fc) {
             if !pair.has_any_active_contact() {
                 continue;
             }
             let other = if pair.collider1 == fc { pair.collider2 } else { pair.collider1 };
-            vertical += pair.total_impulse().z.abs() / dt;
             if scene.tray_colliders.contains(&other) {
-                tray = true;
+                *tray = true;
             } else if let Some(i) = scene.object_index(other) {
                 objects.insert(scene.objects[i].id);
             }
         }
     }
-    (vertical, tray)
 }
 
 impl Scene {
@@ -72,30 +78,44 @@ impl Scene {
         gripper.teleport(&mut self.world, Vector::new(x, y, z + g.approach_height + depth), theta);
         gripper.set_closing(&mut self.world, false);
 
-        // Descend, fast then slow, stopping early when the fingers press on something.
+        // Descend, fast then slow, on the force-limited drive. A finger that lands on
+        // something presses on it with at most `push_force` (light objects slide away); once
+        // the palm lags the carriage by more than the drive's saturation stretch plus
+        // BLOCK_MARGIN, it is blocked there and the descent ends.
         let mut touched = BTreeSet::new();
         let mut hit_tray = false;
-        let mut stopped_by_force = false;
+        let mut blocked = false;
         let target_palm = z + depth;
-        let mut palm_z = z + g.approach_height + depth;
-        let max_steps = ((g.approach_height / g.descend_slow_speed) * hz).ceil() as usize + 10;
+        let mut carriage_z = z + g.approach_height + depth;
+        let block_lag = gripper.saturation_lag() + BLOCK_MARGIN;
+        let max_steps = ((g.approach_height / g.descend_slow_speed) * hz).ceil() as usize + SETTLE_STEPS;
         for _ in 0..max_steps {
-            if palm_z <= target_palm {
+            let speed = if carriage_z - target_palm > g.slow_zone { g.descend_speed } else { g.descend_slow_speed };
+            carriage_z = (carriage_z - speed * dt).max(target_palm);
+            gripper.move_palm(&mut self.world, Vector::new(x, y, carriage_z));
+            self.step();
+            touch_report(self, &mut touched, &mut hit_tray);
+            let palm_z = gripper.palm_position(&self.world).z;
+            if palm_z - carriage_z > block_lag {
+                blocked = true;
                 break;
             }
-            let speed = if palm_z - target_palm > g.slow_zone { g.descend_speed } else { g.descend_slow_speed };
-            palm_z = (palm_z - speed * dt).max(target_palm);
-            gripper.move_palm(&mut self.world, Vector::new(x, y, palm_z));
-            self.step();
-            let (force, tray) = finger_contacts(self, &mut touched);
-            hit_tray |= tray;
-            if force > g.stop_force {
-                stopped_by_force = true;
+            if palm_z - target_palm < ARRIVED {
                 break;
             }
         }
-        let reached_z = gripper.palm_position(&self.world).z - depth;
+        // Hold where the palm is, so that it stops pressing: after a block the contact,
+        // pressed in by the full force, springs the palm back up by most of its depth.
         let palm_at = gripper.palm_position(&self.world);
+        gripper.move_palm(&mut self.world, palm_at);
+        if blocked {
+            for _ in 0..RELAX_STEPS {
+                gripper.move_palm(&mut self.world, palm_at);
+                self.step();
+            }
+        }
+        let palm_at = gripper.palm_position(&self.world);
+        let reached_z = palm_at.z - depth;
         gripper.move_palm(&mut self.world, palm_at);
 
         // Close until both fingers have stopped moving for a few steps.
@@ -107,7 +127,7 @@ impl Scene {
         for _ in 0..close_limit {
             gripper.move_palm(&mut self.world, palm_at);
             self.step();
-            hit_tray |= finger_contacts(self, &mut ignore).1;
+            touch_report(self, &mut ignore, &mut hit_tray);
             let now = gripper.opening(&self.world);
             still = if (now - last).abs() < 5e-5 { still + 1 } else { 0 };
             last = now;
@@ -150,7 +170,7 @@ impl Scene {
             collision: hit_tray || !hit_objects.is_empty(),
             hit_tray,
             hit_objects,
-            stopped_by_force,
+            blocked,
             closed_empty,
             target_z: z,
             reached_z,

@@ -1,6 +1,13 @@
 //! A parallel-jaw gripper (by default the original KUKA gripper: 1-cm fingers, 10 cm
-//! opening): a kinematic palm and two dynamic fingers on force-limited prismatic motors. The palm has no collider of its own; the fingers are in
-//! their own collision group, so they touch the world but not each other.
+//! opening) on a compliant, force-limited vertical drive, like the original's
+//! position-controlled arm (max force 200): a kinematic carriage follows the commanded path;
+//! the palm hangs from it on a vertical spring motor whose force is capped at `push_force`,
+//! so a finger landing on an object presses on it with at most that force (pushing light
+//! neighbours aside) instead of being driven into it. The palm can move only vertically and
+//! does not turn (its other axes are locked), so sideways it is as stiff as an arm. Two
+//! dynamic fingers slide on force-limited prismatic motors. The palm has no collider of its
+//! own; the fingers are in their own collision group, so they touch the world but not each
+//! other.
 
 use rapier3d::prelude::*;
 
@@ -9,9 +16,19 @@ use crate::scene::{GRIPPER_GROUP, WORLD_GROUP};
 
 /// Gap between the palm and the top of the fingers.
 const PALM_GAP: f32 = 0.01;
+/// Mass of the palm (it has no collider), kg.
+const PALM_MASS: f32 = 0.5;
+/// Spring of the vertical drive, N/m: the palm lags its carriage by 1 cm at 50 N. Stiff
+/// enough that a held object sags by well under a millimetre, soft enough to be stable at
+/// 60 Hz (ω = 95 rad/s for palm plus fingers).
+const DRIVE_STIFFNESS: f32 = 5000.0;
+/// Near-critical damping of that spring for the palm plus the two fingers, N·s/m.
+const DRIVE_DAMPING: f32 = 120.0;
 
 #[derive(Clone, Debug)]
 pub struct Gripper {
+    /// The kinematic body moved along the commanded path.
+    pub carriage: RigidBodyHandle,
     pub palm: RigidBodyHandle,
     pub fingers: [RigidBodyHandle; 2],
     pub finger_colliders: [ColliderHandle; 2],
@@ -35,7 +52,23 @@ impl Gripper {
 
     pub fn build(world: &mut PhysicsWorld, sim: &SimConfig) -> Gripper {
         let cfg = sim.gripper.clone();
-        let palm = world.insert_body(RigidBodyBuilder::kinematic_position_based().build());
+        let carriage = world.insert_body(RigidBodyBuilder::kinematic_position_based().build());
+        // The arm carries the gripper's weight: no gravity on the palm or the fingers.
+        let palm = world.insert_body(
+            RigidBodyBuilder::dynamic()
+                .additional_mass(PALM_MASS)
+                .enabled_translations(false, false, true)
+                .lock_rotations()
+                .gravity_scale(0.0)
+                .can_sleep(false)
+                .build(),
+        );
+        let drive = GenericJointBuilder::new(JointAxesMask::empty())
+            .motor_model(JointAxis::LinZ, MotorModel::ForceBased)
+            .motor_position(JointAxis::LinZ, 0.0, DRIVE_STIFFNESS, DRIVE_DAMPING)
+            .motor_max_force(JointAxis::LinZ, cfg.push_force)
+            .contacts_enabled(false);
+        world.insert_impulse_joint(carriage, palm, drive);
         let [tx, ty, tz] = cfg.finger_size.map(|s| s / 2.0);
         let open = Self::open_offset(&cfg);
         let drop = Self::finger_drop(&cfg);
@@ -45,7 +78,11 @@ impl Gripper {
         let mut joints = [ImpulseJointHandle::invalid(); 2];
         for (i, side) in [-1.0f32, 1.0].into_iter().enumerate() {
             let body = world.insert_body(
-                RigidBodyBuilder::dynamic().translation(Vector::new(side * open, 0.0, -drop)).can_sleep(false).build(),
+                RigidBodyBuilder::dynamic()
+                    .translation(Vector::new(side * open, 0.0, -drop))
+                    .gravity_scale(0.0)
+                    .can_sleep(false)
+                    .build(),
             );
             let collider = ColliderBuilder::cuboid(tx, ty, tz)
                 .mass(cfg.finger_mass)
@@ -67,7 +104,7 @@ impl Gripper {
             joints[i] = world.insert_impulse_joint(palm, body, joint);
             fingers[i] = body;
         }
-        Gripper { palm, fingers, finger_colliders, joints, config: cfg }
+        Gripper { carriage, palm, fingers, finger_colliders, joints, config: cfg }
     }
 
     /// Drives both fingers inwards (closing) or outwards (opening) at the configured speed.
@@ -81,12 +118,16 @@ impl Gripper {
         }
     }
 
-    /// Moves the palm instantly to `pos` with yaw `theta`, fingers fully open and at rest.
+    /// Moves the gripper instantly to `pos` (the palm) with yaw `theta`, fingers fully open
+    /// and everything at rest.
     pub fn teleport(&self, world: &mut PhysicsWorld, pos: Vector, theta: f32) {
         let pose = Pose::from_parts(pos, Rotation::from_rotation_z(theta));
-        let b = &mut world.bodies[self.palm];
-        b.set_position(pose, true);
-        b.set_next_kinematic_position(pose);
+        let c = &mut world.bodies[self.carriage];
+        c.set_position(pose, true);
+        c.set_next_kinematic_position(pose);
+        let p = &mut world.bodies[self.palm];
+        p.set_position(pose, true);
+        p.set_linvel(Vector::ZERO, true);
         let open = Self::open_offset(&self.config);
         let drop = Self::finger_drop(&self.config);
         for (i, side) in [-1.0f32, 1.0].into_iter().enumerate() {
@@ -97,13 +138,25 @@ impl Gripper {
         }
     }
 
-    /// The palm's kinematic target for the next step.
+    /// Commands the palm to `pos` for the next step: the carriage goes there; the palm follows
+    /// unless something pushes back with more than `push_force`.
     pub fn move_palm(&self, world: &mut PhysicsWorld, pos: Vector) {
-        world.bodies[self.palm].set_next_kinematic_translation(pos);
+        world.bodies[self.carriage].set_next_kinematic_translation(pos);
     }
 
+    /// Where the palm really is.
     pub fn palm_position(&self, world: &PhysicsWorld) -> Vector {
         world.bodies[self.palm].translation()
+    }
+
+    /// How far the palm lags its carriage when the drive pushes with its full force, metres.
+    pub fn saturation_lag(&self) -> f32 {
+        self.config.push_force / DRIVE_STIFFNESS
+    }
+
+    /// Where the palm is commanded to be.
+    pub fn commanded_position(&self, world: &PhysicsWorld) -> Vector {
+        world.bodies[self.carriage].translation()
     }
 
     /// Opening between the finger pads, metres.

@@ -127,7 +127,7 @@ pub struct HeuristicRun {
     pub episode_ends: std::collections::BTreeMap<String, usize>,
     /// Failed attempts by what went wrong: fingers closed on nothing / something held but dropped.
     pub failed_closed_empty: usize,
-    pub failed_stopped_by_force: usize,
+    pub failed_blocked: usize,
     /// (object kind aimed at, successes, attempts), sorted by kind.
     pub per_object: Vec<(String, usize, usize)>,
 }
@@ -198,7 +198,7 @@ pub fn run_heuristic(
         }
         if !out.report.success {
             run.failed_closed_empty += out.report.closed_empty as usize;
-            run.failed_stopped_by_force += out.report.stopped_by_force as usize;
+            run.failed_blocked += out.report.blocked as usize;
         }
         if out.report.success {
             run.successes += 1;

@@ -149,3 +149,22 @@ fn invalid_configs_are_refused_by_name() {
     c.physics.rate_hz = f32::NAN;
     assert!(BinPickingEnv::new(c).err().unwrap().to_string().contains("rate_hz"));
 }
+
+/// A finger that lands on top of a block resting on the floor cannot push it down: the
+/// force-limited drive stops there (it is not driven into the block), reports the descent as
+/// blocked, and the block is neither pressed into the floor nor lifted.
+#[test]
+fn finger_landing_on_a_block_is_stopped_by_it() {
+    // θ = 0: the fingers open along x to ±(5 cm + 0.5 cm); the block is under the +x finger.
+    let x = sim::gripper::Gripper::open_offset(&SimConfig::default().gripper);
+    let mut env = env_with(&[(box_shape(0.04, 0.04, 0.04), Pose::from_translation(Vector::new(x, 0.0, 0.02)))]);
+    let (r, c) = pixel(&env, 0.0, 0.0);
+    let out = env.step(GraspAction { row: r, col: c, theta: 0.0 }).unwrap();
+    let rep = &out.report;
+    assert!(rep.blocked && !rep.success, "{rep:?}");
+    assert!(rep.target_z < 0.01, "the grasp aimed at the floor: {rep:?}");
+    assert!((rep.reached_z - 0.04).abs() < 3e-3, "fingertips stopped at {} m, block top at 0.04 m", rep.reached_z);
+    assert_eq!(env.objects_left(), 1);
+    let z = env.scene().world.bodies[env.scene().objects[0].body].translation().z;
+    assert!((z - 0.02).abs() < 1.5e-3, "block centre at {z} m after the attempt (0.02 m resting)");
+}
