@@ -103,6 +103,9 @@ impl PlainConv {
     }
 }
 
+/// Number of random projections in a layer's `filter_probe`.
+pub const PROBES: usize = 4;
+
 pub struct R2Conv {
     name: String,
     in_type: FieldType,
@@ -327,6 +330,33 @@ impl R2Conv {
                 (filter.expect("at least one block"), bias)
             }
         }
+    }
+
+    /// A fingerprint of the function this layer computes: the dense filter and bias projected
+    /// onto `PROBES` fixed pseudo-random ±1 patterns, plus the filter's norm. Coefficients in
+    /// basis coordinates only mean something with the basis they were trained with; a weights
+    /// file stores these numbers so that loading it with another basis (another solver's choice
+    /// in a degenerate eigenspace) is refused instead of silently giving other filters.
+    pub fn filter_probe(&self) -> Vec<f64> {
+        let _g = tch::no_grad_guard();
+        let (w, b) = self.expand();
+        let mut flat: Vec<f64> = Vec::<f64>::try_from(w.to_kind(Kind::Double).flatten(0, -1).to_device(tch::Device::Cpu)).unwrap_or_default();
+        if let Some(b) = b {
+            flat.extend(Vec::<f64>::try_from(b.to_kind(Kind::Double).to_device(tch::Device::Cpu)).unwrap_or_default());
+        }
+        let mut state: u64 = 0x9E37_79B9_7F4A_7C15;
+        let mut out = vec![0.0; PROBES];
+        for x in &flat {
+            for o in out.iter_mut() {
+                // xorshift64: a fixed, platform-independent sign sequence.
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                *o += if state & 1 == 1 { *x } else { -*x };
+            }
+        }
+        out.push(flat.iter().map(|x| x * x).sum::<f64>().sqrt());
+        out
     }
 
     /// The plain convolution equivalent to this layer (detached copies).

@@ -60,6 +60,9 @@ impl ResBlock {
     }
 }
 
+/// Metadata key of the per-layer filter probes in a weights file.
+const FILTER_PROBES: &str = "filter_probes";
+
 /// Structure shared by both networks: a list of convolutions whose modes can be switched,
 /// which can be saved, loaded and exported.
 pub trait EquiNet {
@@ -77,13 +80,59 @@ pub trait EquiNet {
     fn signature(&self) -> Vec<String> {
         self.convs().iter().map(|c| c.signature()).collect()
     }
-    fn save(&self, path: &Path) -> Result<()> {
-        weights::save(self.var_store(), &self.signature(), &HashMap::new(), path)
+    /// Every layer's `filter_probe`, one line per layer.
+    fn filter_probes(&self) -> Vec<Vec<f64>> {
+        self.convs().iter().map(|c| c.filter_probe()).collect()
     }
+    /// Saves the variables with the signature and the filter probes (see `load`).
+    fn save(&self, path: &Path) -> Result<()> {
+        let probes: Vec<String> =
+            self.filter_probes().iter().map(|p| p.iter().map(|v| format!("{v:e}")).collect::<Vec<_>>().join(" ")).collect();
+        let extra = HashMap::from([(FILTER_PROBES.to_string(), probes.join("\n"))]);
+        weights::save(self.var_store(), &self.signature(), &extra, path)
+    }
+    /// Loads a weights file. Besides the checks of `weights::load` (structure, names, shapes,
+    /// finite values), the filters the loaded coefficients give with this build's kernel bases
+    /// must match the probes stored at save time; otherwise the previous weights are put back
+    /// and the file is refused, naming the first layer that differs. Files written without
+    /// probes load unchecked.
     fn load(&mut self, path: &Path) -> Result<()> {
         let sig = self.signature();
-        weights::load(self.var_store_mut(), &sig, path)?;
+        let before: Vec<(String, tch::Tensor)> =
+            self.var_store().variables().into_iter().map(|(n, t)| (n, t.detach().copy())).collect();
+        let meta = weights::load(self.var_store_mut(), &sig, path)?;
         self.convs().iter().for_each(|c| c.invalidate());
+        let Some(text) = meta.get(FILTER_PROBES) else { return Ok(()) };
+        let now = self.filter_probes();
+        let stored: Vec<&str> = text.lines().collect();
+        let mut problem = (stored.len() != now.len()).then(|| format!("{} filter probes for {} layers", stored.len(), now.len()));
+        for (i, (line, mine)) in stored.iter().zip(&now).enumerate() {
+            if problem.is_some() {
+                break;
+            }
+            let theirs: Vec<f64> = line.split_whitespace().filter_map(|v| v.parse().ok()).collect();
+            let norm = mine.last().copied().unwrap_or(0.0);
+            let tol = 1e-3 * norm + 1e-6;
+            if theirs.len() != mine.len() || theirs.iter().zip(mine).any(|(a, b)| (a - b).abs() > tol) {
+                problem = Some(format!(
+                    "layer `{}` computes other filters than when it was saved: the file's kernel basis differs from \
+                     this build's (bases of degenerate spaces depend on the linear-algebra library)",
+                    self.convs()[i].name()
+                ));
+            }
+        }
+        if let Some(msg) = problem {
+            let vars = self.var_store().variables();
+            tch::no_grad(|| {
+                for (n, t) in &before {
+                    if let Some(mut v) = vars.get(n).map(|v| v.shallow_clone()) {
+                        v.copy_(t);
+                    }
+                }
+            });
+            self.convs().iter().for_each(|c| c.invalidate());
+            return Err(EquiError::Weights { path: path.display().to_string(), msg });
+        }
         Ok(())
     }
     /// Copies every layer's expanded filter into `plain`, a network of the same configuration

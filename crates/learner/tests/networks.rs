@@ -115,3 +115,46 @@ fn bad_network_inputs_are_refused() {
     assert!(e.to_string().contains("crop must be 32×32"), "{e}");
     assert!(Q1Net::new(&Q1Config { fields: vec![4], ..small_q1() }, Device::Cpu, ConvMode::Equivariant).is_err());
 }
+
+/// A weights file stores a fingerprint of the filters its coefficients gave when saved. A file
+/// whose coefficients give other filters here (as with another build's kernel basis; emulated
+/// by editing the stored fingerprint) is refused, naming the layer, and nothing is loaded.
+#[test]
+fn weights_whose_filters_differ_from_the_saved_ones_are_refused() {
+    let dir = std::env::temp_dir().join(format!("symgrasp-probe-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("q2.safetensors");
+    let q2 = Q2Net::new(&small_q2(), Device::Cpu, ConvMode::Equivariant).unwrap();
+    q2.save(&path).unwrap();
+
+    // Rewrite the safetensors header (8-byte length + JSON) with the second layer's first
+    // probe value negated.
+    let bytes = std::fs::read(&path).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let mut header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    let probes = header["__metadata__"]["filter_probes"].as_str().unwrap().to_string();
+    let mut lines: Vec<String> = probes.lines().map(String::from).collect();
+    assert_eq!(lines.len(), q2.convs().len());
+    let mut vals: Vec<f64> = lines[1].split_whitespace().map(|v| v.parse().unwrap()).collect();
+    vals[0] = -vals[0] + 1.0;
+    lines[1] = vals.iter().map(|v| format!("{v:e}")).collect::<Vec<_>>().join(" ");
+    header["__metadata__"]["filter_probes"] = serde_json::Value::String(lines.join("\n"));
+    let h = serde_json::to_vec(&header).unwrap();
+    let mut edited = (h.len() as u64).to_le_bytes().to_vec();
+    edited.extend_from_slice(&h);
+    edited.extend_from_slice(&bytes[8 + n..]);
+    let bad = dir.join("other-basis.safetensors");
+    std::fs::write(&bad, edited).unwrap();
+
+    let x = Tensor::rand([2, 1, 32, 32], (Kind::Float, Device::Cpu));
+    let mut other = Q2Net::new(&small_q2(), Device::Cpu, ConvMode::Equivariant).unwrap();
+    let before = tch::no_grad(|| other.forward(&x).unwrap());
+    let e = other.load(&bad).unwrap_err().to_string();
+    let layer = q2.convs()[1].name().to_string();
+    assert!(e.contains("computes other filters") && e.contains(&layer), "{e}");
+    tch::no_grad(|| assert!(rel_error(&other.forward(&x).unwrap(), &before) == 0.0));
+    // The unedited file loads.
+    other.load(&path).unwrap();
+    tch::no_grad(|| assert!(rel_error(&other.forward(&x).unwrap(), &q2.forward(&x).unwrap()) <= 1e-6));
+    std::fs::remove_dir_all(&dir).ok();
+}
