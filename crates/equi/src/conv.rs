@@ -337,12 +337,13 @@ impl R2Conv {
     /// basis coordinates only mean something with the basis they were trained with; a weights
     /// file stores these numbers so that loading it with another basis (another solver's choice
     /// in a degenerate eigenspace) is refused instead of silently giving other filters.
-    pub fn filter_probe(&self) -> Vec<f64> {
+    pub fn filter_probe(&self) -> Result<Vec<f64>> {
         let _g = tch::no_grad_guard();
         let (w, b) = self.expand();
-        let mut flat: Vec<f64> = Vec::<f64>::try_from(w.to_kind(Kind::Double).flatten(0, -1).to_device(tch::Device::Cpu)).unwrap_or_default();
+        let values = |t: &Tensor| Vec::<f64>::try_from(t.to_kind(Kind::Double).flatten(0, -1).to_device(tch::Device::Cpu));
+        let mut flat = values(&w)?;
         if let Some(b) = b {
-            flat.extend(Vec::<f64>::try_from(b.to_kind(Kind::Double).to_device(tch::Device::Cpu)).unwrap_or_default());
+            flat.extend(values(&b)?);
         }
         let mut state: u64 = 0x9E37_79B9_7F4A_7C15;
         let mut out = vec![0.0; PROBES];
@@ -356,7 +357,7 @@ impl R2Conv {
             }
         }
         out.push(flat.iter().map(|x| x * x).sum::<f64>().sqrt());
-        out
+        Ok(out)
     }
 
     /// The plain convolution equivalent to this layer (detached copies).

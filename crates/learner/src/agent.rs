@@ -9,7 +9,7 @@ use tch::{Device, Kind, Reduction, Tensor};
 use crate::adam::Adam;
 use crate::config::{BoltzmannRegion, FailureTarget, LearnerConfig, LossKind, Q2Input};
 use crate::error::{LearnError, Result};
-use crate::networks::{EquiNet, Q1Net, Q2Net};
+use crate::networks::{copy_vars, paste_vars, EquiNet, Q1Net, Q2Net};
 use crate::replay::Sample;
 use equi::ConvMode;
 
@@ -53,23 +53,6 @@ pub struct Snapshot {
     q2: Vec<(String, Tensor)>,
     opt1: (Vec<(Tensor, Tensor)>, i64),
     opt2: (Vec<(Tensor, Tensor)>, i64),
-}
-
-fn copy_vars(vs: &tch::nn::VarStore) -> Vec<(String, Tensor)> {
-    let mut v: Vec<(String, Tensor)> = vs.variables().into_iter().map(|(n, t)| (n, t.detach().copy())).collect();
-    v.sort_by(|a, b| a.0.cmp(&b.0));
-    v
-}
-
-fn paste_vars(vs: &tch::nn::VarStore, from: &[(String, Tensor)]) {
-    let vars = vs.variables();
-    tch::no_grad(|| {
-        for (n, t) in from {
-            if let Some(mut dst) = vars.get(n).map(|d| d.shallow_clone()) {
-                dst.copy_(t);
-            }
-        }
-    });
 }
 
 /// Draws an index from unnormalised log-probabilities.

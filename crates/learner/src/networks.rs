@@ -63,6 +63,25 @@ impl ResBlock {
 /// Metadata key of the per-layer filter probes in a weights file.
 const FILTER_PROBES: &str = "filter_probes";
 
+/// Detached copies of a store's variables, sorted by name.
+pub(crate) fn copy_vars(vs: &nn::VarStore) -> Vec<(String, Tensor)> {
+    let mut v: Vec<(String, Tensor)> = vs.variables().into_iter().map(|(n, t)| (n, t.detach().copy())).collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
+}
+
+/// Copies `from` back into the store's variables of the same names.
+pub(crate) fn paste_vars(vs: &nn::VarStore, from: &[(String, Tensor)]) {
+    let vars = vs.variables();
+    tch::no_grad(|| {
+        for (n, t) in from {
+            if let Some(mut dst) = vars.get(n).map(|d| d.shallow_clone()) {
+                dst.copy_(t);
+            }
+        }
+    });
+}
+
 /// Structure shared by both networks: a list of convolutions whose modes can be switched,
 /// which can be saved, loaded and exported.
 pub trait EquiNet {
@@ -81,13 +100,34 @@ pub trait EquiNet {
         self.convs().iter().map(|c| c.signature()).collect()
     }
     /// Every layer's `filter_probe`, one line per layer.
-    fn filter_probes(&self) -> Vec<Vec<f64>> {
+    fn filter_probes(&self) -> Result<Vec<Vec<f64>>> {
         self.convs().iter().map(|c| c.filter_probe()).collect()
+    }
+    /// Why the stored probes (`filter_probes` metadata) do not match this network's filters,
+    /// naming the first layer that differs; `None` when they match.
+    fn probe_mismatch(&self, stored: &str) -> Result<Option<String>> {
+        let now = self.filter_probes()?;
+        let lines: Vec<&str> = stored.lines().collect();
+        if lines.len() != now.len() {
+            return Ok(Some(format!("{} filter probes for {} layers", lines.len(), now.len())));
+        }
+        for (i, (line, mine)) in lines.iter().zip(&now).enumerate() {
+            let theirs: Vec<f64> = line.split_whitespace().filter_map(|v| v.parse().ok()).collect();
+            let tol = 1e-3 * mine.last().copied().unwrap_or(0.0) + 1e-6;
+            if theirs.len() != mine.len() || theirs.iter().zip(mine).any(|(a, b)| (a - b).abs() > tol) {
+                return Ok(Some(format!(
+                    "layer `{}` computes other filters than when it was saved: the file's kernel basis differs from \
+                     this build's (bases of degenerate spaces depend on the linear-algebra library)",
+                    self.convs()[i].name()
+                )));
+            }
+        }
+        Ok(None)
     }
     /// Saves the variables with the signature and the filter probes (see `load`).
     fn save(&self, path: &Path) -> Result<()> {
         let probes: Vec<String> =
-            self.filter_probes().iter().map(|p| p.iter().map(|v| format!("{v:e}")).collect::<Vec<_>>().join(" ")).collect();
+            self.filter_probes()?.iter().map(|p| p.iter().map(|v| format!("{v:e}")).collect::<Vec<_>>().join(" ")).collect();
         let extra = HashMap::from([(FILTER_PROBES.to_string(), probes.join("\n"))]);
         weights::save(self.var_store(), &self.signature(), &extra, path)
     }
@@ -98,42 +138,19 @@ pub trait EquiNet {
     /// probes load unchecked.
     fn load(&mut self, path: &Path) -> Result<()> {
         let sig = self.signature();
-        let before: Vec<(String, tch::Tensor)> =
-            self.var_store().variables().into_iter().map(|(n, t)| (n, t.detach().copy())).collect();
+        let before = copy_vars(self.var_store());
         let meta = weights::load(self.var_store_mut(), &sig, path)?;
         self.convs().iter().for_each(|c| c.invalidate());
-        let Some(text) = meta.get(FILTER_PROBES) else { return Ok(()) };
-        let now = self.filter_probes();
-        let stored: Vec<&str> = text.lines().collect();
-        let mut problem = (stored.len() != now.len()).then(|| format!("{} filter probes for {} layers", stored.len(), now.len()));
-        for (i, (line, mine)) in stored.iter().zip(&now).enumerate() {
-            if problem.is_some() {
-                break;
-            }
-            let theirs: Vec<f64> = line.split_whitespace().filter_map(|v| v.parse().ok()).collect();
-            let norm = mine.last().copied().unwrap_or(0.0);
-            let tol = 1e-3 * norm + 1e-6;
-            if theirs.len() != mine.len() || theirs.iter().zip(mine).any(|(a, b)| (a - b).abs() > tol) {
-                problem = Some(format!(
-                    "layer `{}` computes other filters than when it was saved: the file's kernel basis differs from \
-                     this build's (bases of degenerate spaces depend on the linear-algebra library)",
-                    self.convs()[i].name()
-                ));
-            }
-        }
-        if let Some(msg) = problem {
-            let vars = self.var_store().variables();
-            tch::no_grad(|| {
-                for (n, t) in &before {
-                    if let Some(mut v) = vars.get(n).map(|v| v.shallow_clone()) {
-                        v.copy_(t);
-                    }
-                }
-            });
+        let Some(stored) = meta.get(FILTER_PROBES) else { return Ok(()) };
+        let problem = self.probe_mismatch(stored);
+        if !matches!(problem, Ok(None)) {
+            paste_vars(self.var_store(), &before);
             self.convs().iter().for_each(|c| c.invalidate());
-            return Err(EquiError::Weights { path: path.display().to_string(), msg });
         }
-        Ok(())
+        match problem? {
+            Some(msg) => Err(EquiError::Weights { path: path.display().to_string(), msg }),
+            None => Ok(()),
+        }
     }
     /// Copies every layer's expanded filter into `plain`, a network of the same configuration
     /// built in plain mode.

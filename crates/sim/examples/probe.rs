@@ -28,7 +28,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut n = [0usize; 3];
     let mut s = [0usize; 3];
     let mut empty = [0usize; 3];
-    let mut force = [0usize; 3];
+    let mut blocked = [0usize; 3];
     let mut coll = [0usize; 3];
     let mut dropped = [0usize; 3];
     let pi = std::f32::consts::PI;
@@ -83,13 +83,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         s[b] += rep.success as usize;
         if !rep.success {
             empty[b] += rep.closed_empty as usize;
-            force[b] += rep.blocked as usize;
+            blocked[b] += rep.blocked as usize;
             coll[b] += rep.collision as usize;
             dropped[b] += (!rep.closed_empty) as usize;
         }
     }
     for (i, name) in ["off-object", "on, good angle", "on, bad angle"].iter().enumerate() {
-        println!("{name:16} n={:4} success={:.3} | failures: closed_empty={} held_but_lost={} blocked={} collision={}", n[i], s[i] as f32 / n[i].max(1) as f32, empty[i], dropped[i], force[i], coll[i]);
+        println!("{name:16} n={:4} success={:.3} | failures: closed_empty={} held_but_lost={} blocked={} collision={}", n[i], s[i] as f32 / n[i].max(1) as f32, empty[i], dropped[i], blocked[i], coll[i]);
     }
     let tot: usize = n.iter().sum();
     println!("all n={tot} success={:.3}", s.iter().sum::<usize>() as f32 / tot.max(1) as f32);

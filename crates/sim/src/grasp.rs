@@ -106,11 +106,10 @@ impl Scene {
         }
         // Hold where the palm is, so that it stops pressing: after a block the contact,
         // pressed in by the full force, springs the palm back up by most of its depth.
-        let palm_at = gripper.palm_position(&self.world);
-        gripper.move_palm(&mut self.world, palm_at);
         if blocked {
+            let hold = gripper.palm_position(&self.world);
             for _ in 0..RELAX_STEPS {
-                gripper.move_palm(&mut self.world, palm_at);
+                gripper.move_palm(&mut self.world, hold);
                 self.step();
             }
         }

@@ -18,9 +18,9 @@ use crate::scene::{GRIPPER_GROUP, WORLD_GROUP};
 const PALM_GAP: f32 = 0.01;
 /// Mass of the palm (it has no collider), kg.
 const PALM_MASS: f32 = 0.5;
-/// Spring of the vertical drive, N/m: the palm lags its carriage by 1 cm at 50 N. Stiff
-/// enough that a held object sags by well under a millimetre, soft enough to be stable at
-/// 60 Hz (ω = 95 rad/s for palm plus fingers).
+/// Spring of the vertical drive, N/m: the palm lags its carriage by 1 cm at 50 N, and a held
+/// 0.15 kg object sags it by 0.3 mm. With the palm plus fingers (0.7 kg), ω = 85 rad/s, so
+/// ω·dt = 0.35 at the default 240 Hz.
 const DRIVE_STIFFNESS: f32 = 5000.0;
 /// Near-critical damping of that spring for the palm plus the two fingers, N·s/m.
 const DRIVE_DAMPING: f32 = 120.0;
@@ -152,11 +152,6 @@ impl Gripper {
     /// How far the palm lags its carriage when the drive pushes with its full force, metres.
     pub fn saturation_lag(&self) -> f32 {
         self.config.push_force / DRIVE_STIFFNESS
-    }
-
-    /// Where the palm is commanded to be.
-    pub fn commanded_position(&self, world: &PhysicsWorld) -> Vector {
-        world.bodies[self.carriage].translation()
     }
 
     /// Opening between the finger pads, metres.
