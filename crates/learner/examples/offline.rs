@@ -46,6 +46,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut env = BinPickingEnv::new(sim.with_objects(objects))?;
     let view = *env.view();
     let mut agent = Agent::new(&cfg, view.pixels, view.action_border, tch::Device::Cpu)?;
+    // OFFLINE_WEIGHTS=DIR starts from DIR/q1.safetensors and DIR/q2.safetensors (a run's
+    // checkpoint folder): with TRAIN = 0 and STEPS = 0 this scores an online-trained agent on
+    // held-out random grasps.
+    if let Ok(dir) = std::env::var("OFFLINE_WEIGHTS") {
+        use learner::networks::EquiNet;
+        let dir = std::path::PathBuf::from(dir);
+        agent.q1.load(&dir.join("q1.safetensors"))?;
+        agent.q2.load(&dir.join("q2.safetensors"))?;
+    }
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     let mut grasps = Vec::new();
     let mut ep = seed * 10_000;
@@ -100,6 +109,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let batch = buf.sample(&mut rng, ac.batch, 0, 8);
             terms.push(agent.sgd_step(&batch, &mut rng)?);
         }
+    }
+    // OFFLINE_TEST=N: then N greedy test grasps (τ_test) on fresh episodes with the trained agent.
+    if let Some(n) = std::env::var("OFFLINE_TEST").ok().and_then(|v| v.parse::<usize>().ok()) {
+        let (mut ep, mut succ) = (5_000_000u64, 0usize);
+        env.reset(ep)?;
+        for _ in 0..n {
+            if env.done().is_some() {
+                ep += 1;
+                env.reset(ep)?;
+            }
+            let hm = env.observe().heightmap.data.clone();
+            let mask = env.action_mask();
+            let c = agent.select(&hm, &mask, ac.test_tau, false, &mut rng)?;
+            let o = env.step(GraspAction { row: c.row as f32, col: c.col as f32, theta: c.angle as f32 * std::f32::consts::PI / 8.0 })?;
+            succ += o.report.success as usize;
+        }
+        println!("{{\"test_grasps\":{n},\"test_success\":{:.3}}}", succ as f64 / n as f64);
     }
     Ok(())
 }

@@ -52,6 +52,10 @@ pub struct GraspLog {
     pub reward: f32,
     pub success: bool,
     pub collision: bool,
+    /// The descent was blocked: a finger landed on something that did not give way.
+    pub blocked: bool,
+    /// The fingers closed on nothing.
+    pub closed_empty: bool,
     pub row: usize,
     pub col: usize,
     pub angle: usize,
@@ -284,6 +288,8 @@ impl Trainer {
             reward: out.reward,
             success: out.report.success,
             collision: out.report.collision,
+            blocked: out.report.blocked,
+            closed_empty: out.report.closed_empty,
             row: choice.row,
             col: choice.col,
             angle: choice.angle,
