@@ -99,11 +99,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 Ok(())
             })?;
             let m = Tensor::from_slice(&s2).mean(Kind::Float).double_value(&[]);
+            // spread of the scores: a dead head (all ReLUs off) gives one value everywhere
+            let sd1 = Tensor::from_slice(&s1).std(true).double_value(&[]);
+            let sd2 = Tensor::from_slice(&s2).std(true).double_value(&[]);
             let n = terms.len().max(1) as f64;
             let mean = |f: &dyn Fn(&learner::agent::LossTerms) -> f64| terms.iter().map(f).sum::<f64>() / n;
             let (l1, lb, l2) = (mean(&|t| t.l1), mean(&|t| t.l1_boltzmann), mean(&|t| t.l2));
             terms.clear();
-            println!("{{\"step\":{s},\"auc_q1\":{:.3},\"auc_q2\":{:.3},\"mean_q2\":{m:.3},\"l1\":{l1:.4},\"l1b\":{lb:.4},\"l2\":{l2:.4}}}", auc(&s1, &labels), auc(&s2, &labels));
+            println!("{{\"step\":{s},\"auc_q1\":{:.3},\"auc_q2\":{:.3},\"mean_q2\":{m:.3},\"sd_q1\":{sd1:.4},\"sd_q2\":{sd2:.4},\"l1\":{l1:.4},\"l1b\":{lb:.4},\"l2\":{l2:.4}}}", auc(&s1, &labels), auc(&s2, &labels));
         }
         if s < steps {
             let batch = buf.sample(&mut rng, ac.batch, 0, 8);
