@@ -4,6 +4,11 @@
 //! steps: the AUC of q2(executed angle) and of q1(executed pixel) against the reward.
 //!
 //! cargo run --release --example offline -- TRAIN HELD STEPS SEED [OBJECTS_DIR|-] [LEARNER_TOML|-] [SIM_TOML]
+//!
+//! Environment: `OFFLINE_WEIGHTS=RUN/checkpoint` starts from a run's saved networks (give the
+//! run's learner TOML if it changed the networks; TRAIN = 0 STEPS = 0 just scores them);
+//! `OFFLINE_TEST=N` ends with N greedy test grasps on fresh episodes; `OFFLINE_ON_TRAIN=1`
+//! scores on the training grasps themselves.
 
 use learner::augment::sample_augment;
 use learner::replay::{Grasp, ReplayBuffer};
@@ -125,7 +130,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let hm = env.observe().heightmap.data.clone();
             let mask = env.action_mask();
             let c = agent.select(&hm, &mask, ac.test_tau, false, &mut rng)?;
-            let o = env.step(GraspAction { row: c.row as f32, col: c.col as f32, theta: c.angle as f32 * std::f32::consts::PI / 8.0 })?;
+            let theta = c.angle as f32 * std::f32::consts::PI / agent.angles() as f32;
+            let o = env.step(GraspAction { row: c.row as f32, col: c.col as f32, theta })?;
             succ += o.report.success as usize;
         }
         println!("{{\"test_grasps\":{n},\"test_success\":{:.3}}}", succ as f64 / n as f64);
