@@ -7,7 +7,7 @@
 //!
 //! Environment: `OFFLINE_WEIGHTS=RUN/checkpoint` starts from a run's saved networks (give the
 //! run's learner TOML if it changed the networks; TRAIN = 0 STEPS = 0 just scores them);
-//! `OFFLINE_TEST=N` ends with N greedy test grasps on fresh episodes; `OFFLINE_ON_TRAIN=1`
+//! `OFFLINE_TEST=N` ends with N greedy test grasps on the training runs' evaluation episodes; `OFFLINE_ON_TRAIN=1`
 //! scores on the training grasps themselves.
 
 use learner::augment::sample_augment;
@@ -118,23 +118,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             terms.push(agent.sgd_step(&batch, &mut rng)?);
         }
     }
-    // OFFLINE_TEST=N: then N greedy test grasps (τ_test) on fresh episodes with the trained agent.
-    if let Some(n) = std::env::var("OFFLINE_TEST").ok().and_then(|v| v.parse::<usize>().ok()) {
-        let (mut ep, mut succ) = (5_000_000u64, 0usize);
-        env.reset(ep)?;
-        for _ in 0..n {
-            if env.done().is_some() {
-                ep += 1;
-                env.reset(ep)?;
-            }
-            let hm = env.observe().heightmap.data.clone();
-            let mask = env.action_mask();
-            let c = agent.select(&hm, &mask, ac.test_tau, false, &mut rng)?;
-            let theta = c.angle as f32 * std::f32::consts::PI / agent.angles() as f32;
-            let o = env.step(GraspAction { row: c.row as f32, col: c.col as f32, theta })?;
-            succ += o.report.success as usize;
-        }
-        println!("{{\"test_grasps\":{n},\"test_success\":{:.3}}}", succ as f64 / n as f64);
+    // OFFLINE_TEST=N: then N greedy test grasps (τ_test) on the training runs' own evaluation
+    // episodes, so the figure compares with a run's `test_success` at the same seed.
+    if let Ok(v) = std::env::var("OFFLINE_TEST") {
+        let n: usize = v.parse().map_err(|e| format!("OFFLINE_TEST={v:?} is not a grasp count: {e}"))?;
+        let (succ, _) = learner::train::evaluate(&mut agent, &mut env, n, seed, ac.test_tau, 0, &mut rng)?;
+        println!("{{\"test_grasps\":{n},\"test_success\":{succ:.3}}}");
     }
     Ok(())
 }
