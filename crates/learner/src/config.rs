@@ -195,7 +195,19 @@ impl LearnerConfig {
             // Adam moves every parameter by about lr per step, so a network with ~1/100 of the
             // paper's parameters changes its function far less per step at the paper's 1e-4;
             // 1e-3 was measured to learn where 1e-4 stayed flat (README, "fast preset").
-            agent: AgentConfig { lr: 1e-3, ..AgentConfig::default() },
+            // Three of the paper's agent settings differ, measured on GraspNet-1B over 4 seeds
+            // (README, "Training"): cross-entropy on the logits instead of Huber on Q (whose
+            // gradient vanishes once q2 saturates at GraspNet's ~15 % early success rate),
+            // L1'' drawn over the action mask instead of the whole region (the empty floor
+            // holds no grasp worth teaching q1), and no failure prioritising (with few
+            // successes, recent failures crowd them out of batches of 8).
+            agent: AgentConfig {
+                lr: 1e-3,
+                loss: LossKind::CrossEntropy,
+                boltzmann_region: BoltzmannRegion::Mask,
+                prioritise_failures: 0,
+                ..AgentConfig::default()
+            },
             train: TrainConfig::default(),
         }
     }

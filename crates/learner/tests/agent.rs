@@ -2,7 +2,7 @@
 //! of the whole q1/q2 pipeline.
 
 use learner::augment::{sample_augment, Augment};
-use learner::config::{FailureTarget, LearnerConfig};
+use learner::config::{AgentConfig, FailureTarget, LearnerConfig};
 use learner::replay::{Grasp, ReplayBuffer, Sample};
 use learner::{Agent, Q1Config, Q2Config};
 use rand::SeedableRng;
@@ -16,7 +16,9 @@ fn tiny(side: usize, border: usize, k: usize) -> Agent {
     cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3 };
     cfg.q1_downsample = 1;
     cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1 };
-    cfg.agent.boltzmann_pixels = k;
+    // The paper's agent settings (Huber, L1'' over the whole region), which the hand-made
+    // checks below spell out; the fast preset's learning rate.
+    cfg.agent = AgentConfig { lr: cfg.agent.lr, boltzmann_pixels: k, ..AgentConfig::default() };
     // Small random output layers: the fast preset zeroes them, which would make every Q exactly
     // 0.5; full-size ones saturate the sigmoids.
     cfg.head_init_scale = 0.05;
