@@ -199,8 +199,9 @@ impl LearnerConfig {
             // (README, "Training"): cross-entropy on the logits instead of Huber on Q (whose
             // gradient vanishes once q2 saturates at GraspNet's ~15 % early success rate),
             // L1'' drawn over the action mask instead of the whole region (the empty floor
-            // holds no grasp worth teaching q1), and no failure prioritising (with few
-            // successes, recent failures crowd them out of batches of 8).
+            // holds no grasp worth teaching q1), and no failure prioritising (after each
+            // failure it fills half of a batch of 8 with that failure's copies, so the few
+            // early successes are drawn half as often).
             agent: AgentConfig {
                 lr: 1e-3,
                 loss: LossKind::CrossEntropy,

@@ -190,9 +190,10 @@ pub enum ZRule {
 pub struct GripperConfig {
     /// Maximum opening between the finger pads, metres. The default 0.085 puts the open finger
     /// centres at ±4.75 cm, where the original KUKA gripper's fingertips are at its open limit
-    /// (original-implementation.md §1.6: tip origins ±0.047 m at 0.2 rad), so they land inside
-    /// q2's 32-px crop (±5 cm) and the original's z-strip, as in the original. A 10-cm opening
-    /// lands them at ±5.5 cm, outside the crop: q2 cannot see where its fingers will land.
+    /// (original-implementation.md §1.6, a rough derivation: tip origins ±0.047 m at 0.2 rad),
+    /// so they land inside q2's 32-px crop (±5 cm) and the original's z-strip, as in the
+    /// original. A 10-cm opening lands them at ±5.5 cm, outside the crop: q2 cannot see where
+    /// its fingers will land.
     pub max_opening: f32,
     /// Finger box: thickness along the closing axis, width across it, length. The default
     /// fingers are 1 cm square, as the original KUKA gripper's finger links (0.01 × 0.01 × 0.08).
