@@ -181,7 +181,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         cfg.sim = cfg.sim.with_objects(Some(d.clone()));
     }
     let view = cfg.sim.view;
-    let mut agent = Agent::new(&cfg.learner, view.pixels, view.action_border, device(&args.device)?)?;
+    let mut agent = Agent::new(&cfg.learner, view.pixels, view.action_border, device(&args.device)?)?.with_episode_mask(&cfg.sim.episode);
     let (p1, p2) = if args.weights == "latest" {
         (args.run.join("checkpoint/q1.safetensors"), args.run.join("checkpoint/q2.safetensors"))
     } else {

@@ -48,9 +48,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     tch::set_num_threads(std::env::var("SYMGRASP_THREADS").ok().and_then(|s| s.parse().ok()).unwrap_or(1));
     tch::manual_seed(seed as i64);
-    let mut env = BinPickingEnv::new(sim.with_objects(objects))?;
+    let mut env = BinPickingEnv::new(sim.clone().with_objects(objects))?;
     let view = *env.view();
-    let mut agent = Agent::new(&cfg, view.pixels, view.action_border, tch::Device::Cpu)?;
+    let mut agent = Agent::new(&cfg, view.pixels, view.action_border, tch::Device::Cpu)?.with_episode_mask(&sim.episode);
     // OFFLINE_WEIGHTS=DIR starts from DIR/q1.safetensors and DIR/q2.safetensors (a run's
     // checkpoint folder): with TRAIN = 0 and STEPS = 0 this scores an online-trained agent on
     // held-out random grasps.

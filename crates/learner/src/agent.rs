@@ -45,6 +45,9 @@ pub struct Agent {
     /// Heightmap side and action-region border (pixels).
     pub side: usize,
     pub border: usize,
+    /// The simulator's action-mask rule (height threshold and dilation), which L1'' over the
+    /// mask must share with the environment's mask; `with_episode_mask` sets the run's.
+    pub mask: sim::config::EpisodeConfig,
 }
 
 /// A copy of everything an SGD step changes: both networks' weights and both optimisers.
@@ -91,7 +94,14 @@ impl Agent {
         let a = &cfg.agent;
         let opt1 = Adam::new(q1.var_store(), a.lr, a.weight_decay, a.grad_clamp);
         let opt2 = Adam::new(q2.var_store(), a.q2_lr.unwrap_or(a.lr), a.weight_decay, a.grad_clamp);
-        Ok(Agent { cfg: cfg.clone(), q1, q2, opt1, opt2, device, side, border })
+        let mask = sim::config::EpisodeConfig::default();
+        Ok(Agent { cfg: cfg.clone(), q1, q2, opt1, opt2, device, side, border, mask })
+    }
+
+    /// Uses the run's mask rule (its `episode` settings) instead of the simulator default.
+    pub fn with_episode_mask(mut self, episode: &sim::config::EpisodeConfig) -> Agent {
+        self.mask = episode.clone();
+        self
     }
 
     pub fn snapshot(&self) -> Snapshot {
@@ -166,11 +176,11 @@ impl Agent {
         }
     }
 
-    /// The action mask of heightmaps (B, 1, side, side), as the simulator's default makes it
-    /// (`sim::mask::action_mask` with the default episode threshold and dilation): pixels within
+    /// The action mask of heightmaps (B, 1, side, side), as the simulator makes it
+    /// (`sim::mask::action_mask` with `self.mask`'s threshold and dilation): pixels within
     /// the dilation (Euclidean) of a height above the threshold, heights inside the action region only.
     pub fn action_mask(&self, hm: &Tensor) -> Tensor {
-        let episode = sim::config::EpisodeConfig::default();
+        let episode = &self.mask;
         let (n, b) = (self.side as i64, self.border as i64);
         let inner = Tensor::zeros([n, n], (Kind::Float, self.device));
         let _ = inner.narrow(0, b, n - 2 * b).narrow(1, b, n - 2 * b).fill_(1.0);

@@ -150,7 +150,7 @@ impl Trainer {
         let env = BinPickingEnv::new(cfg.sim.clone())?;
         let eval_env = env.sibling();
         let view = *env.view();
-        let agent = Agent::new(&cfg.learner, view.pixels, view.action_border, device)?;
+        let agent = Agent::new(&cfg.learner, view.pixels, view.action_border, device)?.with_episode_mask(&cfg.sim.episode);
         let buffer = ReplayBuffer::new(cfg.learner.agent.buffer);
         Ok(Trainer { run: run.to_path_buf(), cfg, agent, buffer, env, eval_env, state: TrainState::default() })
     }

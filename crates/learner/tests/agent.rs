@@ -414,6 +414,14 @@ fn agent_mask_matches_the_simulator_mask() {
     assert_eq!(got.iter().filter(|v| **v).count(), want.data.iter().filter(|v| **v).count());
     assert!(want.data.iter().any(|v| *v) && want.data.iter().any(|v| !*v), "test map must be partly masked");
     assert_eq!(got, want.data);
+
+    // A run's own mask rule (another threshold and dilation) is followed too.
+    let episode = sim::config::EpisodeConfig { mask_threshold: 0.012, mask_dilation: 2, ..Default::default() };
+    let agent = agent.with_episode_mask(&episode);
+    let want2 = sim::mask::action_mask(&grid, &view, 0.012, 2);
+    assert_ne!(want2.data, want.data, "the other rule must give another mask");
+    let got = agent.action_mask(&agent.heightmaps(&[map.as_slice()]));
+    assert_eq!(Vec::<bool>::try_from(&got.flatten(0, -1)).unwrap(), want2.data);
 }
 
 /// The fast preset's untrained networks are neutral on any input: Q = 0.5 at every pixel and
