@@ -46,6 +46,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Some(p) => toml::from_str(&std::fs::read_to_string(p)?)?,
         None => SimConfig::default(),
     };
+    // Read before any work, so that a malformed value fails at once, not after training.
+    let test_grasps: Option<usize> = match std::env::var("OFFLINE_TEST") {
+        Ok(v) => Some(v.parse().map_err(|e| format!("OFFLINE_TEST={v:?} is not a grasp count: {e}"))?),
+        Err(_) => None,
+    };
     tch::set_num_threads(std::env::var("SYMGRASP_THREADS").ok().and_then(|s| s.parse().ok()).unwrap_or(1));
     tch::manual_seed(seed as i64);
     let mut env = BinPickingEnv::new(sim.clone().with_objects(objects))?;
@@ -81,6 +86,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let pos = |g: &[Grasp]| g.iter().filter(|x| x.reward > 0.0).count();
     println!("{{\"train\":{ntrain},\"train_success\":{},\"held\":{nheld},\"held_success\":{}}}", pos(train), pos(held));
     let mut buf = ReplayBuffer::new(100_000);
+    let angles = agent.angles();
     let ac = cfg.agent.clone();
     for g in train {
         let augs: Vec<_> = (0..ac.augment_copies)
@@ -114,14 +120,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             println!("{{\"step\":{s},\"auc_q1\":{:.3},\"auc_q2\":{:.3},\"mean_q2\":{m:.3},\"sd_q1\":{sd1:.4},\"sd_q2\":{sd2:.4},\"l1\":{l1:.4},\"l1b\":{lb:.4},\"l2\":{l2:.4}}}", auc(&s1, &labels), auc(&s2, &labels));
         }
         if s < steps {
-            let batch = buf.sample(&mut rng, ac.batch, 0, 8);
+            let batch = buf.sample(&mut rng, ac.batch, 0, angles);
             terms.push(agent.sgd_step(&batch, &mut rng)?);
         }
     }
     // OFFLINE_TEST=N: then N greedy test grasps (τ_test) on the training runs' own evaluation
     // episodes, so the figure compares with a run's `test_success` at the same seed.
-    if let Ok(v) = std::env::var("OFFLINE_TEST") {
-        let n: usize = v.parse().map_err(|e| format!("OFFLINE_TEST={v:?} is not a grasp count: {e}"))?;
+    if let Some(n) = test_grasps {
         let (succ, _) = learner::train::evaluate(&mut agent, &mut env, n, seed, ac.test_tau, 0, &mut rng)?;
         println!("{{\"test_grasps\":{n},\"test_success\":{succ:.3}}}");
     }
