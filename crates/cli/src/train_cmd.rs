@@ -3,7 +3,7 @@
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use learner::train::{evaluate, stream, RunConfig, Trainer};
+use learner::train::{evaluate, stream, EvalProtocol, RunConfig, Trainer};
 use learner::{Agent, EquiNet, LearnerConfig};
 use sim::heuristic::median;
 use std::path::{Path, PathBuf};
@@ -162,6 +162,10 @@ pub struct EvalArgs {
     /// evaluation-time adaptation: SGD steps after each failure (weights restored after a success)
     #[arg(long, default_value_t = 0)]
     pub adapt_steps: usize,
+    /// the paper's real-robot test: raise the temperature by this much after each failure,
+    /// back to τ_test after a success (the paper used τ_train = 0.01; 0 = off)
+    #[arg(long, default_value_t = 0.0)]
+    pub tau_raise: f64,
     /// folder of *.obj meshes (default: the run's own objects)
     #[arg(long)]
     pub objects: Option<PathBuf>,
@@ -181,7 +185,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         cfg.sim = cfg.sim.with_objects(Some(d.clone()));
     }
     let view = cfg.sim.view;
-    let mut agent = Agent::new(&cfg.learner, view.pixels, view.action_border, device(&args.device)?)?.with_episode_mask(&cfg.sim.episode);
+    let mut agent = Agent::new(&cfg.learner, view.pixels, view.action_border, device(&args.device)?)?.with_sim_rules(&cfg.sim)?;
     let (p1, p2) = if args.weights == "latest" {
         (args.run.join("checkpoint/q1.safetensors"), args.run.join("checkpoint/q2.safetensors"))
     } else {
@@ -192,11 +196,22 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     agent.q2.load(&p2)?;
     let mut env = sim::BinPickingEnv::new(cfg.sim.clone())?;
     let mut rng = stream(args.seed, 99, 0);
-    let (succ, reward) = evaluate(&mut agent, &mut env, args.grasps, args.seed, cfg.learner.agent.test_tau, args.adapt_steps, &mut rng)?;
+    anyhow::ensure!(args.tau_raise >= 0.0 && args.tau_raise.is_finite(), "--tau-raise must be a finite number ≥ 0");
+    let protocol = EvalProtocol { tau: cfg.learner.agent.test_tau, adapt_steps: args.adapt_steps, tau_raise: args.tau_raise };
+    let out = evaluate(&mut agent, &mut env, args.grasps, args.seed, &protocol, &mut rng)?;
     if args.json {
-        println!("{}", serde_json::json!({"grasps": args.grasps, "success_rate": succ, "mean_reward": reward}));
+        println!(
+            "{}",
+            serde_json::json!({"grasps": args.grasps, "success_rate": out.success_rate, "mean_reward": out.mean_reward, "repeated_failures": out.repeated_failures})
+        );
     } else {
-        println!("{} grasps: success rate {:.3} (mean reward {:.3})", args.grasps, succ, reward);
+        println!(
+            "{} grasps: success rate {:.3} (mean reward {:.3}); {:.0} % of the failures re-tried the failed spot just before",
+            args.grasps,
+            out.success_rate,
+            out.mean_reward,
+            100.0 * out.repeated_failures
+        );
     }
     Ok(())
 }

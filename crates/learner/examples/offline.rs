@@ -55,7 +55,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     tch::manual_seed(seed as i64);
     let mut env = BinPickingEnv::new(sim.clone().with_objects(objects))?;
     let view = *env.view();
-    let mut agent = Agent::new(&cfg, view.pixels, view.action_border, tch::Device::Cpu)?.with_episode_mask(&sim.episode);
+    let mut agent = Agent::new(&cfg, view.pixels, view.action_border, tch::Device::Cpu)?.with_sim_rules(&sim)?;
     // OFFLINE_WEIGHTS=DIR starts from DIR/q1.safetensors and DIR/q2.safetensors (a run's
     // checkpoint folder): with TRAIN = 0 and STEPS = 0 this scores an online-trained agent on
     // held-out random grasps.
@@ -96,8 +96,34 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let labels: Vec<bool> = held.iter().map(|g| g.reward > 0.0).collect();
     let mut terms = Vec::new();
+    // OFFLINE_EMA=β: also keeps an exponential moving average of the weights (Polyak) and
+    // reports every score and the test with it as well ("ema": true lines).
+    let ema_beta: Option<f64> = std::env::var("OFFLINE_EMA").ok().map(|v| v.parse()).transpose()?;
+    let live: Vec<Tensor> = {
+        use learner::networks::EquiNet;
+        let mut v = agent.q1.var_store().trainable_variables();
+        v.extend(agent.q2.var_store().trainable_variables());
+        v
+    };
+    let ema: Vec<Tensor> = live.iter().map(|t| t.detach().copy()).collect();
+    let swap = |live: &[Tensor], ema: &[Tensor]| {
+        tch::no_grad(|| {
+            for (l, e) in live.iter().zip(ema) {
+                let keep = l.detach().copy();
+                let _ = l.detach().copy_(e);
+                let _ = e.detach().copy_(&keep);
+            }
+        })
+    };
     for s in 0..=steps {
         if s % (steps / 6).max(1) == 0 {
+          for use_ema in [false, true] {
+            if use_ema && ema_beta.is_none() {
+                continue;
+            }
+            if use_ema {
+                swap(&live, &ema);
+            }
             let (mut s1, mut s2) = (vec![], vec![]);
             tch::no_grad(|| -> learner::Result<()> {
                 for g in held {
@@ -117,18 +143,36 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let mean = |f: &dyn Fn(&learner::agent::LossTerms) -> f64| terms.iter().map(f).sum::<f64>() / n;
             let (l1, lb, l2) = (mean(&|t| t.l1), mean(&|t| t.l1_boltzmann), mean(&|t| t.l2));
             terms.clear();
-            println!("{{\"step\":{s},\"auc_q1\":{:.3},\"auc_q2\":{:.3},\"mean_q2\":{m:.3},\"sd_q1\":{sd1:.4},\"sd_q2\":{sd2:.4},\"l1\":{l1:.4},\"l1b\":{lb:.4},\"l2\":{l2:.4}}}", auc(&s1, &labels), auc(&s2, &labels));
+            println!("{{\"step\":{s},\"ema\":{use_ema},\"auc_q1\":{:.3},\"auc_q2\":{:.3},\"mean_q2\":{m:.3},\"sd_q1\":{sd1:.4},\"sd_q2\":{sd2:.4},\"l1\":{l1:.4},\"l1b\":{lb:.4},\"l2\":{l2:.4}}}", auc(&s1, &labels), auc(&s2, &labels));
+            if use_ema {
+                swap(&live, &ema);
+            }
+          }
         }
         if s < steps {
             let batch = buf.sample(&mut rng, ac.batch, 0, angles);
             terms.push(agent.sgd_step(&batch, &mut rng)?);
+            if let Some(b) = ema_beta {
+                tch::no_grad(|| {
+                    for (l, e) in live.iter().zip(&ema) {
+                        let _ = e.detach().g_mul_scalar_(b).g_add_(&(l.detach() * (1.0 - b)));
+                    }
+                });
+            }
         }
     }
     // OFFLINE_TEST=N: then N greedy test grasps (τ_test) on the training runs' own evaluation
     // episodes, so the figure compares with a run's `test_success` at the same seed.
     if let Some(n) = test_grasps {
-        let (succ, _) = learner::train::evaluate(&mut agent, &mut env, n, seed, ac.test_tau, 0, &mut rng)?;
+        let mut test_rng = rng.clone();
+        let succ = learner::train::evaluate(&mut agent, &mut env, n, seed, &learner::train::EvalProtocol::greedy(ac.test_tau), &mut test_rng)?.success_rate;
         println!("{{\"test_grasps\":{n},\"test_success\":{succ:.3}}}");
+        if ema_beta.is_some() {
+            swap(&live, &ema);
+            let mut test_rng = rng.clone();
+            let succ = learner::train::evaluate(&mut agent, &mut env, n, seed, &learner::train::EvalProtocol::greedy(ac.test_tau), &mut test_rng)?.success_rate;
+            println!("{{\"test_grasps\":{n},\"ema\":true,\"test_success\":{succ:.3}}}");
+        }
     }
     Ok(())
 }

@@ -46,8 +46,11 @@ pub struct Agent {
     pub side: usize,
     pub border: usize,
     /// The simulator's action-mask rule (height threshold and dilation), which L1'' over the
-    /// mask must share with the environment's mask; `with_episode_mask` sets the run's.
+    /// mask must share with the environment's mask; `with_sim_rules` sets the run's.
     pub mask: sim::config::EpisodeConfig,
+    /// The simulator's grasp-height rule, which `Q2Input::MinusGraspZ` subtracts from each crop;
+    /// `with_sim_rules` sets the run's (and refuses a rule other than the patch rule with it).
+    z_rule: sim::config::ZRule,
 }
 
 /// A copy of everything an SGD step changes: both networks' weights and both optimisers.
@@ -95,13 +98,23 @@ impl Agent {
         let opt1 = Adam::new(q1.var_store(), a.lr, a.weight_decay, a.grad_clamp);
         let opt2 = Adam::new(q2.var_store(), a.q2_lr.unwrap_or(a.lr), a.weight_decay, a.grad_clamp);
         let mask = sim::config::EpisodeConfig::default();
-        Ok(Agent { cfg: cfg.clone(), q1, q2, opt1, opt2, device, side, border, mask })
+        let z_rule = sim::config::GripperConfig::default().z_rule;
+        Ok(Agent { cfg: cfg.clone(), q1, q2, opt1, opt2, device, side, border, mask, z_rule })
     }
 
-    /// Uses the run's mask rule (its `episode` settings) instead of the simulator default.
-    pub fn with_episode_mask(mut self, episode: &sim::config::EpisodeConfig) -> Agent {
-        self.mask = episode.clone();
-        self
+    /// Uses the run's action-mask rule (its `episode` settings) and grasp-height rule
+    /// (`gripper.z_rule`) instead of the simulator defaults. `Q2Input::MinusGraspZ` needs a
+    /// height that does not depend on the angle (the patch rule): q2 sees one crop for all
+    /// angles, so the strip rule is refused.
+    pub fn with_sim_rules(mut self, sim: &sim::SimConfig) -> Result<Agent> {
+        if self.cfg.agent.q2_input == Q2Input::MinusGraspZ && !matches!(sim.gripper.z_rule, sim::config::ZRule::Patch { .. }) {
+            return Err(LearnError::Config(
+                "agent.q2_input = \"minus_grasp_z\" needs gripper.z_rule = {rule = \"patch\", …}: the strip rule's height depends on the angle, and q2 sees one crop for all angles".into(),
+            ));
+        }
+        self.mask = sim.episode.clone();
+        self.z_rule = sim.gripper.z_rule.clone();
+        Ok(self)
     }
 
     pub fn snapshot(&self) -> Snapshot {
@@ -172,6 +185,19 @@ impl Agent {
                 let zmin = p.amin([1], false) + 0.01;
                 let z = zmax.maximum(&zmin).clamp_min(0.01).view([-1, 1, 1, 1]);
                 crops - z
+            }
+            Q2Input::MinusGraspZ => {
+                // The height the fingertips will be sent to (`sim::grasp_height`'s patch rule;
+                // the edge-replicated crop equals its clamped indices), so that anything above
+                // zero in the crop is something the descending fingers meet. `with_sim_rules`
+                // admits only the patch rule here; the strip rule's height depends on θ.
+                let (half, offset, min) = match self.z_rule {
+                    sim::config::ZRule::Patch { half, offset, min } => (half as i64, offset as f64, min as f64),
+                    sim::config::ZRule::Strip { offset, min, .. } => (2, offset as f64, min as f64),
+                };
+                let k = 2 * half + 1;
+                let z = crops.narrow(2, h - half, k).narrow(3, h - half, k).mean_dim([1i64, 2, 3].as_slice(), true, Kind::Float);
+                crops - (z - offset).clamp_min(min)
             }
         }
     }

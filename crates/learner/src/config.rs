@@ -34,6 +34,9 @@ pub enum Q2Input {
     MinusZ,
     /// the raw crop
     Raw,
+    /// the crop minus the grasp height the simulator will use at that pixel (its patch
+    /// rule): positive heights are what the descending fingers will meet
+    MinusGraspZ,
 }
 
 /// How every term of the loss compares a Q value with its target.

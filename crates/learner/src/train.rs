@@ -38,6 +38,11 @@ pub struct EvalPoint {
     /// Fraction of successful test grasps at τ_test.
     pub test_success: f64,
     pub test_reward: f64,
+    /// Fraction of the test failures that re-tried the spot of the failure just before them
+    /// (a greedy policy stuck in a scene that a failed grasp left unchanged). Absent in runs
+    /// saved before it existed.
+    #[serde(default)]
+    pub test_repeated_failures: f64,
     pub eval_grasps: usize,
     /// Success over the last 150 training grasps (fewer at the start).
     pub train_success_last150: f64,
@@ -150,7 +155,7 @@ impl Trainer {
         let env = BinPickingEnv::new(cfg.sim.clone())?;
         let eval_env = env.sibling();
         let view = *env.view();
-        let agent = Agent::new(&cfg.learner, view.pixels, view.action_border, device)?.with_episode_mask(&cfg.sim.episode);
+        let agent = Agent::new(&cfg.learner, view.pixels, view.action_border, device)?.with_sim_rules(&cfg.sim)?;
         let buffer = ReplayBuffer::new(cfg.learner.agent.buffer);
         Ok(Trainer { run: run.to_path_buf(), cfg, agent, buffer, env, eval_env, state: TrainState::default() })
     }
@@ -322,12 +327,13 @@ impl Trainer {
         let t0 = Instant::now();
         let cfg = self.cfg.clone();
         let mut rng = stream(cfg.learner.train.seed, EVAL_DRAWS, self.state.grasps_done as u64);
-        let (succ, reward) = evaluate(&mut self.agent, &mut self.eval_env, grasps, cfg.learner.train.seed, cfg.learner.agent.test_tau, 0, &mut rng)?;
+        let out = evaluate(&mut self.agent, &mut self.eval_env, grasps, cfg.learner.train.seed, &EvalProtocol::greedy(cfg.learner.agent.test_tau), &mut rng)?;
         self.state.wall_s += t0.elapsed().as_secs_f64();
         let p = EvalPoint {
             grasps: self.state.grasps_done,
-            test_success: succ,
-            test_reward: reward,
+            test_success: out.success_rate,
+            test_reward: out.mean_reward,
+            test_repeated_failures: out.repeated_failures,
             eval_grasps: grasps,
             train_success_last150: self.recent_success(150),
             wall_s: self.state.wall_s,
@@ -366,28 +372,61 @@ impl Trainer {
     }
 }
 
-/// Test-time performance: `grasps` grasps at temperature `tau` in `env`, over evaluation
-/// episodes reset from `seed` (the same episodes every time). Returns (success rate, mean reward).
-///
-/// With `adapt_steps` > 0, the paper's hardware protocol: after a failure the agent takes that
-/// many SGD steps on what it saw since its last success (augmented, failure first); after a
-/// success the weights and optimiser go back to what they were before the evaluation.
-pub fn evaluate(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, seed: u64, tau: f64, adapt_steps: usize, rng: &mut StdRng) -> Result<(f64, f64)> {
+/// How test grasps are chosen. `greedy(τ_test)` is the paper's simulation protocol.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EvalProtocol {
+    /// Boltzmann temperature of the first attempt (and of every attempt after a success).
+    pub tau: f64,
+    /// The paper's hardware protocol: after a failure the agent takes this many SGD steps on
+    /// what it saw since its last success (augmented, failure first); after a success the
+    /// weights and optimiser go back to what they were before the evaluation.
+    pub adapt_steps: usize,
+    /// The paper's real-robot test (original-implementation.md §1.11): after each failure the
+    /// temperature rises by this much (it used τ_train), back to `tau` after a success, so a
+    /// grasp that just failed in an unchanged scene is not simply tried again.
+    pub tau_raise: f64,
+}
+
+impl EvalProtocol {
+    pub fn greedy(tau: f64) -> Self {
+        EvalProtocol { tau, adapt_steps: 0, tau_raise: 0.0 }
+    }
+}
+
+/// What an evaluation measured.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EvalOutcome {
+    pub success_rate: f64,
+    pub mean_reward: f64,
+    /// Fraction of the failures that re-tried the spot of the failure just before them
+    /// (within `REPEAT_PX` pixels, same episode): a policy stuck on a grasp it cannot do.
+    pub repeated_failures: f64,
+}
+
+/// Two failed grasps this close (pixels, in both row and column) count as the same attempt.
+pub const REPEAT_PX: usize = 4;
+
+/// Test grasps with the agent's current networks, on the fixed evaluation episodes reset from
+/// `seed` (the same episodes every time), chosen by `protocol`.
+pub fn evaluate(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, seed: u64, protocol: &EvalProtocol, rng: &mut StdRng) -> Result<EvalOutcome> {
+    let adapt_steps = protocol.adapt_steps;
     let start = (adapt_steps > 0).then(|| agent.snapshot());
     let mut adapt = ReplayBuffer::new(agent.cfg.agent.buffer);
     let a = agent.cfg.agent.clone();
     let angles = agent.angles();
     let (mut succ, mut reward) = (0usize, 0.0f64);
+    let mut streak = FailureStreak::new(protocol);
     let mut episode = 0u64;
     env.reset(episode_seed(seed, EVAL_EPISODES, episode))?;
     for _ in 0..grasps {
         if env.done().is_some() {
             episode += 1;
             env.reset(episode_seed(seed, EVAL_EPISODES, episode))?;
+            streak.new_episode();
         }
         let hm = env.observe().heightmap.data.clone();
         let mask = env.action_mask();
-        let c = agent.select(&hm, &mask, tau, false, rng)?;
+        let c = agent.select(&hm, &mask, streak.tau, false, rng)?;
         let out = env.step(GraspAction {
             row: c.row as f32,
             col: c.col as f32,
@@ -395,6 +434,7 @@ pub fn evaluate(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, seed:
         })?;
         succ += out.report.success as usize;
         reward += out.reward as f64;
+        streak.record(c.row, c.col, out.report.success);
         if let Some(snap) = &start {
             if out.report.success {
                 agent.restore(snap);
@@ -414,5 +454,48 @@ pub fn evaluate(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, seed:
     if let Some(snap) = &start {
         agent.restore(snap);
     }
-    Ok((succ as f64 / grasps.max(1) as f64, reward / grasps.max(1) as f64))
+    let n = grasps.max(1) as f64;
+    Ok(EvalOutcome { success_rate: succ as f64 / n, mean_reward: reward / n, repeated_failures: streak.repeated_failures() })
+}
+
+/// The temperature of the next test grasp and the count of failures that re-tried the spot
+/// of the failure just before them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FailureStreak {
+    base: f64,
+    raise: f64,
+    pub tau: f64,
+    last_failure: Option<(usize, usize)>,
+    pub failures: usize,
+    pub repeats: usize,
+}
+
+impl FailureStreak {
+    pub fn new(protocol: &EvalProtocol) -> Self {
+        FailureStreak { base: protocol.tau, raise: protocol.tau_raise, tau: protocol.tau, last_failure: None, failures: 0, repeats: 0 }
+    }
+
+    /// A new scene: nothing to repeat yet, and the temperature starts over.
+    pub fn new_episode(&mut self) {
+        self.last_failure = None;
+        self.tau = self.base;
+    }
+
+    pub fn record(&mut self, row: usize, col: usize, success: bool) {
+        if success {
+            self.tau = self.base;
+            self.last_failure = None;
+            return;
+        }
+        self.tau += self.raise;
+        self.failures += 1;
+        if self.last_failure.is_some_and(|(r, c)| r.abs_diff(row) <= REPEAT_PX && c.abs_diff(col) <= REPEAT_PX) {
+            self.repeats += 1;
+        }
+        self.last_failure = Some((row, col));
+    }
+
+    pub fn repeated_failures(&self) -> f64 {
+        self.repeats as f64 / self.failures.max(1) as f64
+    }
 }

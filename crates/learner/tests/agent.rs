@@ -6,7 +6,7 @@ use learner::config::{AgentConfig, FailureTarget, LearnerConfig};
 use learner::replay::{Grasp, ReplayBuffer, Sample};
 use learner::{Agent, Q1Config, Q2Config};
 use rand::SeedableRng;
-use sim::Grid;
+use sim::{Grid, SimConfig};
 use tch::{Device, Kind, Reduction, Tensor};
 
 /// A small agent over `side`×`side` heightmaps, so that exact checks stay cheap.
@@ -416,12 +416,47 @@ fn agent_mask_matches_the_simulator_mask() {
     assert_eq!(got, want.data);
 
     // A run's own mask rule (another threshold and dilation) is followed too.
-    let episode = sim::config::EpisodeConfig { mask_threshold: 0.012, mask_dilation: 2, ..Default::default() };
-    let agent = agent.with_episode_mask(&episode);
+    let mut sim_cfg = SimConfig::default();
+    sim_cfg.episode = sim::config::EpisodeConfig { mask_threshold: 0.012, mask_dilation: 2, ..Default::default() };
+    let agent = agent.with_sim_rules(&sim_cfg).unwrap();
     let want2 = sim::mask::action_mask(&grid, &view, 0.012, 2);
     assert_ne!(want2.data, want.data, "the other rule must give another mask");
     let got = agent.action_mask(&agent.heightmaps(&[map.as_slice()]));
     assert_eq!(Vec::<bool>::try_from(&got.flatten(0, -1)).unwrap(), want2.data);
+}
+
+/// `minus_grasp_z`: each crop minus the very height `sim::grasp_height` sends the fingertips to
+/// at its pixel (edges included), for a run's own patch rule; the strip rule is refused.
+#[test]
+fn crops_minus_the_grasp_height_match_the_simulator() {
+    let view = SimConfig::default().view;
+    let n = view.pixels;
+    let mut agent = tiny(n, view.action_border, 10);
+    agent.cfg.agent.q2_input = learner::config::Q2Input::MinusGraspZ;
+    let mut sim_cfg = SimConfig::default();
+    sim_cfg.gripper.z_rule = sim::config::ZRule::Patch { half: 3, offset: 0.025, min: 0.006 };
+    let agent = agent.with_sim_rules(&sim_cfg).unwrap();
+    let mut map = random_map(n, 9);
+    for v in map.iter_mut().take(n * 10) {
+        *v = 0.0; // a flat floor along one edge, where the minimum height applies
+    }
+    let grid = Grid { rows: n, cols: n, data: map.clone() };
+    let hm = agent.heightmaps(&[map.as_slice()]);
+    let c = agent.cfg.q2.crop;
+    for &(r, col) in &[(64usize, 64usize), (0, 5), (2, 127), (127, 127), (40, 90)] {
+        let crop = agent.crops(&hm, &[(0, r, col)]);
+        let got = Vec::<f32>::try_from(&crop.flatten(0, -1)).unwrap();
+        let z = sim::grasp::grasp_height(&grid, r as f32, col as f32, 0.0, &sim_cfg.gripper.z_rule);
+        // The grasp pixel sits at crop index (c/2, c/2).
+        let centre = got[(c / 2) * c + c / 2];
+        assert!((centre - (map[r * n + col] - z)).abs() < 1e-6, "pixel ({r}, {col}): {centre} vs {}", map[r * n + col] - z);
+    }
+    let mut strip = SimConfig::default();
+    strip.gripper.z_rule = sim::config::ZRule::Strip { length: 32, width: 8, offset: 0.04, min: 0.01 };
+    let mut err = tiny(n, view.action_border, 10);
+    err.cfg.agent.q2_input = learner::config::Q2Input::MinusGraspZ;
+    let msg = err.with_sim_rules(&strip).err().expect("strip rule must be refused").to_string();
+    assert!(msg.contains("minus_grasp_z") && msg.contains("strip"), "{msg}");
 }
 
 /// The fast preset's untrained networks are neutral on any input: Q = 0.5 at every pixel and

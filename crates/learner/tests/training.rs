@@ -149,11 +149,39 @@ fn adaptation_during_evaluation_is_undone() {
     assert_ne!(q1_weights(&t), before);
     t.agent.restore(&snap);
     assert_eq!(q1_weights(&t), before);
-    let (rate, _) = learner::train::evaluate(&mut t.agent, &mut sim::BinPickingEnv::new(cfg.sim.clone()).unwrap(), 6, 9, 0.002, 2, &mut rng).unwrap();
+    let protocol = learner::train::EvalProtocol { tau: 0.002, adapt_steps: 2, tau_raise: 0.0 };
+    let rate = learner::train::evaluate(&mut t.agent, &mut sim::BinPickingEnv::new(cfg.sim.clone()).unwrap(), 6, 9, &protocol, &mut rng).unwrap().success_rate;
     assert!((0.0..=1.0).contains(&rate));
     assert_eq!(q1_weights(&t), before, "adaptation must be undone after the evaluation");
     assert_eq!(t.agent.opt1.step, step);
     let _ = std::fs::remove_dir_all(&run);
+}
+
+/// The real-robot test protocol's temperature and the repeat count: τ rises after each failure
+/// and starts over after a success or in a new episode; a failure within 4 px of the failure
+/// just before it (same episode) is a repeat.
+#[test]
+fn failure_streak_raises_the_temperature_and_counts_repeats() {
+    use learner::train::{EvalProtocol, FailureStreak};
+    let mut s = FailureStreak::new(&EvalProtocol { tau: 0.002, adapt_steps: 0, tau_raise: 0.01 });
+    s.record(50, 50, false);
+    assert!((s.tau - 0.012).abs() < 1e-12);
+    s.record(53, 46, false); // within 4 px in both: a repeat
+    s.record(60, 46, false); // 7 rows away: not
+    assert!((s.tau - 0.032).abs() < 1e-12);
+    assert_eq!((s.failures, s.repeats), (3, 1));
+    s.record(60, 46, true);
+    assert_eq!(s.tau, 0.002);
+    s.record(60, 46, false); // the spot of a success, not of a failure: not a repeat
+    s.new_episode();
+    assert_eq!(s.tau, 0.002);
+    s.record(60, 46, false); // a new scene: not a repeat
+    assert_eq!((s.failures, s.repeats), (5, 1));
+    assert!((s.repeated_failures() - 0.2).abs() < 1e-12);
+    // The paper's simulation protocol keeps τ fixed.
+    let mut g = FailureStreak::new(&EvalProtocol::greedy(0.002));
+    g.record(1, 1, false);
+    assert_eq!(g.tau, 0.002);
 }
 
 /// A refused learner or simulator config names its problem and leaves no run folder behind.

@@ -33,6 +33,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut dropped = [0usize; 3];
     let pi = std::f32::consts::PI;
     let policy = std::env::var("PROBE_POLICY").ok();
+    // PROBE_DUMP=FILE: one JSON line per attempt (target object, its top, heights, outcome).
+    let mut dump = match std::env::var("PROBE_DUMP") { Ok(p) => Some(std::fs::File::create(p)?), Err(_) => None };
     for _ in 0..attempts {
         if env.done().is_some() {
             ep += 1;
@@ -77,7 +79,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             Some(e) if e.to_degrees() < 25.0 => 1,
             Some(_) => 2,
         };
+        let target_top = if id != 0 { sim::grid::object_pixels(&obs.ids, id).iter().map(|&(pr, pc)| *obs.heightmap.get(pr as usize, pc as usize)).fold(0.0f32, f32::max) } else { 0.0 };
         let o = env.step(GraspAction { row: r as f32, col: c as f32, theta })?;
+        if let Some(d) = dump.as_mut() {
+            use std::io::Write;
+            let rep = &o.report;
+            writeln!(d, "{}", serde_json::json!({"id": id, "top": target_top, "pix_h": obs.heightmap.get(r, c), "bucket": b, "success": rep.success, "object": rep.object, "blocked": rep.blocked, "empty": rep.closed_empty, "tz": rep.target_z, "rz": rep.reached_z, "hit": rep.hit_objects, "tray": rep.hit_tray}))?;
+        }
         n[b] += 1;
         let rep = &o.report;
         s[b] += rep.success as usize;

@@ -1,0 +1,60 @@
+//! Development diagnostic: greedy test grasps of saved networks, one JSON line each with what
+//! the simulator saw (the 48×48 heightmap and id patches around the pixel) and what happened.
+//!
+//! cargo run --release --example failures -- Q1.safetensors Q2.safetensors GRASPS SEED OUT.jsonl [OBJECTS_DIR|-] [LEARNER_TOML|-]
+use learner::networks::EquiNet;
+use learner::{Agent, LearnerConfig};
+use rand::SeedableRng;
+use sim::{BinPickingEnv, GraspAction, GraspEnv, SimConfig};
+use std::io::Write;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let a: Vec<String> = std::env::args().collect();
+    let (q1, q2, n, seed, out) = (&a[1], &a[2], a[3].parse::<usize>()?, a[4].parse::<u64>()?, &a[5]);
+    let objects = a.get(6).filter(|s| *s != "-").map(std::path::PathBuf::from);
+    let mut cfg = LearnerConfig::fast();
+    if let Some(p) = a.get(7).filter(|s| *s != "-") {
+        cfg = cfg.with_overrides(&std::fs::read_to_string(p)?)?;
+    }
+    tch::set_num_threads(1);
+    let sim = SimConfig::default();
+    let mut env = BinPickingEnv::new(sim.clone().with_objects(objects))?;
+    let view = *env.view();
+    let mut agent = Agent::new(&cfg, view.pixels, view.action_border, tch::Device::Cpu)?.with_sim_rules(&sim)?;
+    agent.q1.load(std::path::Path::new(q1))?;
+    agent.q2.load(std::path::Path::new(q2))?;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let mut f = std::fs::File::create(out)?;
+    let mut ep = seed * 100_000;
+    env.reset(ep)?;
+    let side = view.pixels as i64;
+    for _ in 0..n {
+        if env.done().is_some() {
+            ep += 1;
+            env.reset(ep)?;
+        }
+        let obs = env.observe().clone();
+        let mask = env.action_mask();
+        let c = agent.select(&obs.heightmap.data, &mask, cfg.agent.test_tau, false, &mut rng)?;
+        let theta = c.angle as f32 * std::f32::consts::PI / 8.0;
+        let o = env.step(GraspAction { row: c.row as f32, col: c.col as f32, theta })?;
+        let mut hp = Vec::new();
+        let mut ip = Vec::new();
+        for dr in -24i64..24 {
+            for dc in -24i64..24 {
+                let (r, cc) = ((c.row as i64 + dr).clamp(0, side - 1) as usize, (c.col as i64 + dc).clamp(0, side - 1) as usize);
+                hp.push(*obs.heightmap.get(r, cc));
+                ip.push(*obs.ids.get(r, cc));
+            }
+        }
+        let rep = &o.report;
+        writeln!(
+            f,
+            "{}",
+            serde_json::json!({"row": c.row, "col": c.col, "angle": c.angle, "q1": c.q1, "q2": c.q2, "success": rep.success, "object": rep.object,
+                "id": obs.ids.get(c.row, c.col), "blocked": rep.blocked, "empty": rep.closed_empty, "tz": rep.target_z, "rz": rep.reached_z,
+                "hit": rep.hit_objects, "tray": rep.hit_tray, "h": hp, "ids": ip})
+        )?;
+    }
+    Ok(())
+}
