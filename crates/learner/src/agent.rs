@@ -112,6 +112,15 @@ impl Agent {
                 "agent.q2_input = \"minus_grasp_z\" needs gripper.z_rule = {rule = \"patch\", …}: the strip rule's height depends on the angle, and q2 sees one crop for all angles".into(),
             ));
         }
+        if let sim::config::ZRule::Patch { half, .. } = sim.gripper.z_rule {
+            if self.cfg.agent.q2_input == Q2Input::MinusGraspZ && 2 * half + 1 > self.cfg.q2.crop {
+                return Err(LearnError::Config(format!(
+                    "agent.q2_input = \"minus_grasp_z\": the grasp-height patch ({0}×{0} px) must fit in q2's {1}-px crop",
+                    2 * half + 1,
+                    self.cfg.q2.crop
+                )));
+            }
+        }
         self.mask = sim.episode.clone();
         self.z_rule = sim.gripper.z_rule.clone();
         Ok(self)

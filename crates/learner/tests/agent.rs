@@ -457,6 +457,13 @@ fn crops_minus_the_grasp_height_match_the_simulator() {
     err.cfg.agent.q2_input = learner::config::Q2Input::MinusGraspZ;
     let msg = err.with_sim_rules(&strip).err().expect("strip rule must be refused").to_string();
     assert!(msg.contains("minus_grasp_z") && msg.contains("strip"), "{msg}");
+    // A patch wider than the crop is refused too (it could not be read from the crop).
+    let mut wide = SimConfig::default();
+    wide.gripper.z_rule = sim::config::ZRule::Patch { half: 20, offset: 0.03, min: 0.004 };
+    let mut err = tiny(n, view.action_border, 10);
+    err.cfg.agent.q2_input = learner::config::Q2Input::MinusGraspZ;
+    let msg = err.with_sim_rules(&wide).err().expect("a 41-px patch must be refused").to_string();
+    assert!(msg.contains("41×41") && msg.contains("crop"), "{msg}");
 }
 
 /// The fast preset's untrained networks are neutral on any input: Q = 0.5 at every pixel and
