@@ -1,5 +1,7 @@
 //! Development diagnostic: greedy test grasps of saved networks, one JSON line each with what
 //! the simulator saw (the 48×48 heightmap and id patches around the pixel) and what happened.
+//! The simulator runs at its default settings (with OBJECTS_DIR's meshes); give the run's
+//! learner TOML if it changed the networks.
 //!
 //! cargo run --release --example failures -- Q1.safetensors Q2.safetensors GRASPS SEED OUT.jsonl [OBJECTS_DIR|-] [LEARNER_TOML|-]
 use learner::networks::EquiNet;
