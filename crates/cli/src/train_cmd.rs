@@ -177,6 +177,7 @@ pub struct EvalArgs {
 
 pub fn eval(args: &EvalArgs) -> Result<()> {
     anyhow::ensure!(args.grasps >= 1, "--grasps must be at least 1");
+    anyhow::ensure!(args.tau_raise >= 0.0 && args.tau_raise.is_finite(), "--tau-raise must be a finite number ≥ 0");
     let cfg_path = args.run.join("config.toml");
     let text = std::fs::read_to_string(&cfg_path).with_context(|| format!("{}: not a run folder", args.run.display()))?;
     let mut cfg: RunConfig = toml::from_str(&text).with_context(|| format!("{}: invalid", cfg_path.display()))?;
@@ -196,7 +197,6 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     agent.q2.load(&p2)?;
     let mut env = sim::BinPickingEnv::new(cfg.sim.clone())?;
     let mut rng = stream(args.seed, 99, 0);
-    anyhow::ensure!(args.tau_raise >= 0.0 && args.tau_raise.is_finite(), "--tau-raise must be a finite number ≥ 0");
     let protocol = EvalProtocol { tau: cfg.learner.agent.test_tau, adapt_steps: args.adapt_steps, tau_raise: args.tau_raise };
     let out = evaluate(&mut agent, &mut env, args.grasps, args.seed, &protocol, &mut rng)?;
     if args.json {

@@ -38,7 +38,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let obs = env.observe().clone();
         let mask = env.action_mask();
         let c = agent.select(&obs.heightmap.data, &mask, cfg.agent.test_tau, false, &mut rng)?;
-        let theta = c.angle as f32 * std::f32::consts::PI / 8.0;
+        let theta = c.angle as f32 * std::f32::consts::PI / agent.angles() as f32;
         let o = env.step(GraspAction { row: c.row as f32, col: c.col as f32, theta })?;
         let mut hp = Vec::new();
         let mut ip = Vec::new();

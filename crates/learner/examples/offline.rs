@@ -106,6 +106,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         v
     };
     let ema: Vec<Tensor> = live.iter().map(|t| t.detach().copy()).collect();
+    // Which weights each score and the test are reported for: the live ones, then the average.
+    let weight_sets: &[bool] = if ema_beta.is_some() { &[false, true] } else { &[false] };
     let swap = |live: &[Tensor], ema: &[Tensor]| {
         tch::no_grad(|| {
             for (l, e) in live.iter().zip(ema) {
@@ -117,37 +119,35 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     for s in 0..=steps {
         if s % (steps / 6).max(1) == 0 {
-          for use_ema in [false, true] {
-            if use_ema && ema_beta.is_none() {
-                continue;
-            }
-            if use_ema {
-                swap(&live, &ema);
-            }
-            let (mut s1, mut s2) = (vec![], vec![]);
-            tch::no_grad(|| -> learner::Result<()> {
-                for g in held {
-                    let hm = agent.heightmaps(&[g.heightmap.as_slice()]);
-                    let q1 = agent.q1_map(&hm)?;
-                    s1.push(q1.double_value(&[0, 0, g.row as i64, g.col as i64]) as f32);
-                    let q2 = agent.q2_values(&agent.crops(&hm, &[(0, g.row, g.col)]))?;
-                    s2.push(q2.double_value(&[0, g.angle as i64]) as f32);
-                }
-                Ok(())
-            })?;
-            let m = Tensor::from_slice(&s2).mean(Kind::Float).double_value(&[]);
-            // spread of the scores: a dead head (all ReLUs off) gives one value everywhere
-            let sd1 = Tensor::from_slice(&s1).std(true).double_value(&[]);
-            let sd2 = Tensor::from_slice(&s2).std(true).double_value(&[]);
+            // Mean losses of the steps since the last report (the same for both weight sets).
             let n = terms.len().max(1) as f64;
             let mean = |f: &dyn Fn(&learner::agent::LossTerms) -> f64| terms.iter().map(f).sum::<f64>() / n;
             let (l1, lb, l2) = (mean(&|t| t.l1), mean(&|t| t.l1_boltzmann), mean(&|t| t.l2));
             terms.clear();
-            println!("{{\"step\":{s},\"ema\":{use_ema},\"auc_q1\":{:.3},\"auc_q2\":{:.3},\"mean_q2\":{m:.3},\"sd_q1\":{sd1:.4},\"sd_q2\":{sd2:.4},\"l1\":{l1:.4},\"l1b\":{lb:.4},\"l2\":{l2:.4}}}", auc(&s1, &labels), auc(&s2, &labels));
-            if use_ema {
-                swap(&live, &ema);
+            for &use_ema in weight_sets {
+                if use_ema {
+                    swap(&live, &ema);
+                }
+                let (mut s1, mut s2) = (vec![], vec![]);
+                tch::no_grad(|| -> learner::Result<()> {
+                    for g in held {
+                        let hm = agent.heightmaps(&[g.heightmap.as_slice()]);
+                        let q1 = agent.q1_map(&hm)?;
+                        s1.push(q1.double_value(&[0, 0, g.row as i64, g.col as i64]) as f32);
+                        let q2 = agent.q2_values(&agent.crops(&hm, &[(0, g.row, g.col)]))?;
+                        s2.push(q2.double_value(&[0, g.angle as i64]) as f32);
+                    }
+                    Ok(())
+                })?;
+                let m = Tensor::from_slice(&s2).mean(Kind::Float).double_value(&[]);
+                // spread of the scores: a dead head (all ReLUs off) gives one value everywhere
+                let sd1 = Tensor::from_slice(&s1).std(true).double_value(&[]);
+                let sd2 = Tensor::from_slice(&s2).std(true).double_value(&[]);
+                println!("{{\"step\":{s},\"ema\":{use_ema},\"auc_q1\":{:.3},\"auc_q2\":{:.3},\"mean_q2\":{m:.3},\"sd_q1\":{sd1:.4},\"sd_q2\":{sd2:.4},\"l1\":{l1:.4},\"l1b\":{lb:.4},\"l2\":{l2:.4}}}", auc(&s1, &labels), auc(&s2, &labels));
+                if use_ema {
+                    swap(&live, &ema);
+                }
             }
-          }
         }
         if s < steps {
             let batch = buf.sample(&mut rng, ac.batch, 0, angles);
@@ -163,15 +163,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     // OFFLINE_TEST=N: then N greedy test grasps (τ_test) on the training runs' own evaluation
     // episodes, so the figure compares with a run's `test_success` at the same seed.
+    // Both weight sets are tested with the same draws, so they differ only in the weights.
     if let Some(n) = test_grasps {
-        let mut test_rng = rng.clone();
-        let succ = learner::train::evaluate(&mut agent, &mut env, n, seed, &learner::train::EvalProtocol::greedy(ac.test_tau), &mut test_rng)?.success_rate;
-        println!("{{\"test_grasps\":{n},\"test_success\":{succ:.3}}}");
-        if ema_beta.is_some() {
-            swap(&live, &ema);
+        for &use_ema in weight_sets {
+            if use_ema {
+                swap(&live, &ema);
+            }
             let mut test_rng = rng.clone();
             let succ = learner::train::evaluate(&mut agent, &mut env, n, seed, &learner::train::EvalProtocol::greedy(ac.test_tau), &mut test_rng)?.success_rate;
-            println!("{{\"test_grasps\":{n},\"ema\":true,\"test_success\":{succ:.3}}}");
+            let tag = if use_ema { "\"ema\":true," } else { "" };
+            println!("{{\"test_grasps\":{n},{tag}\"test_success\":{succ:.3}}}");
         }
     }
     Ok(())
