@@ -4,27 +4,18 @@
 //! learner TOML if it changed the networks.
 //!
 //! cargo run --release --example failures -- Q1.safetensors Q2.safetensors GRASPS SEED OUT.jsonl [OBJECTS_DIR|-] [LEARNER_TOML|-]
-use learner::networks::EquiNet;
-use learner::{Agent, LearnerConfig};
+mod common;
 use rand::SeedableRng;
-use sim::{BinPickingEnv, GraspAction, GraspEnv, SimConfig};
+use sim::{GraspAction, GraspEnv};
 use std::io::Write;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let a: Vec<String> = std::env::args().collect();
     let (q1, q2, n, seed, out) = (&a[1], &a[2], a[3].parse::<usize>()?, a[4].parse::<u64>()?, &a[5]);
-    let objects = a.get(6).filter(|s| *s != "-").map(std::path::PathBuf::from);
-    let mut cfg = LearnerConfig::fast();
-    if let Some(p) = a.get(7).filter(|s| *s != "-") {
-        cfg = cfg.with_overrides(&std::fs::read_to_string(p)?)?;
-    }
-    tch::set_num_threads(1);
-    let sim = SimConfig::default();
-    let mut env = BinPickingEnv::new(sim.clone().with_objects(objects))?;
+    let cfg = common::learner_config(a.get(7))?;
+    let mut env = common::default_env(a.get(6))?;
     let view = *env.view();
-    let mut agent = Agent::new(&cfg, view.pixels, view.action_border, tch::Device::Cpu)?.with_sim_rules(&sim)?;
-    agent.q1.load(std::path::Path::new(q1))?;
-    agent.q2.load(std::path::Path::new(q2))?;
+    let mut agent = common::trained_agent(&cfg, &env, q1, q2)?;
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     let mut f = std::fs::File::create(out)?;
     let mut ep = seed * 100_000;
@@ -36,6 +27,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             env.reset(ep)?;
         }
         let obs = env.observe().clone();
+        let left = env.objects_left();
         let mask = env.action_mask();
         let c = agent.select(&obs.heightmap.data, &mask, cfg.agent.test_tau, false, &mut rng)?;
         let theta = c.angle as f32 * std::f32::consts::PI / agent.angles() as f32;
@@ -53,7 +45,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         writeln!(
             f,
             "{}",
-            serde_json::json!({"row": c.row, "col": c.col, "angle": c.angle, "q1": c.q1, "q2": c.q2, "success": rep.success, "object": rep.object,
+            serde_json::json!({"episode": ep, "left": left, "row": c.row, "col": c.col, "angle": c.angle, "q1": c.q1, "q2": c.q2, "success": rep.success, "object": rep.object,
                 "id": obs.ids.get(c.row, c.col), "blocked": rep.blocked, "empty": rep.closed_empty, "tz": rep.target_z, "rz": rep.reached_z,
                 "hit": rep.hit_objects, "tray": rep.hit_tray, "h": hp, "ids": ip})
         )?;

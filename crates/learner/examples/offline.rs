@@ -8,7 +8,8 @@
 //! Environment: `OFFLINE_WEIGHTS=RUN/checkpoint` starts from a run's saved networks (give the
 //! run's learner TOML if it changed the networks; TRAIN = 0 STEPS = 0 just scores them);
 //! `OFFLINE_TEST=N` ends with N greedy test grasps on the training runs' evaluation episodes; `OFFLINE_ON_TRAIN=1`
-//! scores on the training grasps themselves.
+//! scores on the training grasps themselves; `OFFLINE_BUFFER=RUN/checkpoint` trains on a run's
+//! replay buffer (with its Adam state) instead of the random grasps.
 
 use learner::augment::sample_augment;
 use learner::replay::{Grasp, ReplayBuffer};
@@ -93,6 +94,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .map(|_| sample_augment(&mut rng, view.pixels, view.action_border, g.row, g.col, ac.augment_translation_std, ac.augment_rotate, ac.augment_flip))
             .collect();
         buf.push(g.clone(), &augs);
+    }
+    // OFFLINE_BUFFER=DIR (a run's checkpoint folder): train on that run's replay buffer (and
+    // continue its Adam state) instead of the random grasps: does a trained agent gain from
+    // more SGD steps on the data it already has?
+    if let Ok(dir) = std::env::var("OFFLINE_BUFFER") {
+        let dir = std::path::PathBuf::from(dir);
+        let named = Tensor::read_safetensors(dir.join("buffer.safetensors"))?;
+        buf = ReplayBuffer::from_tensors(&named)?;
+        agent.opt1.load(&dir.join("opt1.safetensors"))?;
+        agent.opt2.load(&dir.join("opt2.safetensors"))?;
+        println!("{{\"buffer_grasps\":{}}}", buf.grasps());
     }
     let labels: Vec<bool> = held.iter().map(|g| g.reward > 0.0).collect();
     let mut terms = Vec::new();

@@ -1,0 +1,47 @@
+//! Development diagnostic: saved networks on scenes of one object alone, every mesh of a
+//! folder at a few yaws and drop points (the centre, and ALONE_AT's x,y if given). Prints the
+//! greedy success per mesh and overall, to set beside the simulator's own `offsets` probe
+//! (centroid grasps across the minor axis on the same scenes).
+//!
+//! cargo run --release --example alone -- Q1 Q2 OBJECTS_DIR YAWS [LEARNER_TOML|-]
+mod common;
+use rand::SeedableRng;
+use rapier3d::prelude::*;
+use sim::mesh::load_dir;
+use sim::{GraspAction, GraspEnv, SimConfig};
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let a: Vec<String> = std::env::args().collect();
+    let (q1, q2, dir, yaws) = (&a[1], &a[2], std::path::PathBuf::from(&a[3]), a[4].parse::<usize>()?);
+    let cfg = common::learner_config(a.get(5))?;
+    let at: Vec<f32> = match std::env::var("ALONE_AT") {
+        Ok(s) => s.split(',').map(|v| v.parse()).collect::<Result<_, _>>()?,
+        Err(_) => vec![0.0, 0.0],
+    };
+    let sim = SimConfig::default();
+    let lib = load_dir(&dir, sim.objects.max_mesh_parts, sim.objects.max_part_vertices)?;
+    let mut env = common::default_env(None)?;
+    let mut agent = common::trained_agent(&cfg, &env, q1, q2)?;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(1);
+    let (mut wins, mut n) = (0, 0);
+    for obj in &lib.objects {
+        let mut w = 0;
+        let mut kinds = String::new();
+        for y in 0..yaws {
+            let pose = Pose::from_parts(Vector::new(at[0], at[1], 0.1), Rotation::from_rotation_z(y as f32 * 2.1));
+            env.reset_with_objects(y as u64, &[(obj.clone(), pose, [0.8; 3], Some(sim.objects.mesh_mass))])?;
+            let obs = env.observe().clone();
+            let c = agent.select(&obs.heightmap.data, &env.action_mask(), cfg.agent.test_tau, false, &mut rng)?;
+            let theta = c.angle as f32 * std::f32::consts::PI / agent.angles() as f32;
+            let o = env.step(GraspAction { row: c.row as f32, col: c.col as f32, theta })?;
+            let r = &o.report;
+            w += r.success as usize;
+            kinds.push(if r.success { 'S' } else if r.blocked { 'B' } else if r.closed_empty { 'E' } else { 'L' });
+        }
+        println!("{} {w}/{yaws} {kinds}", obj.name);
+        wins += w;
+        n += yaws;
+    }
+    println!("overall {wins}/{n} = {:.3}", wins as f64 / n as f64);
+    Ok(())
+}

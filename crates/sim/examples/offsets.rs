@@ -1,0 +1,67 @@
+//! Development probe: one object alone in the tray, grasped across its minor axis at growing
+//! distances from its centroid along the major axis. Shows where grasping a long object stops
+//! working (a pivoting object that does not rise the success threshold). One line per object:
+//! the success count at each offset over the yaws tried.
+//!
+//! cargo run --release -p symgrasp-sim --example offsets -- OBJECTS_DIR NAME[,NAME…] YAWS [SIM_TOML]
+use sim::grid::{object_pixels, principal_axis};
+use sim::mesh::load_dir;
+use sim::{BinPickingEnv, GraspAction, GraspEnv, SimConfig};
+use rapier3d::prelude::*;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let a: Vec<String> = std::env::args().collect();
+    let dir = std::path::PathBuf::from(&a[1]);
+    let names: Vec<&str> = a[2].split(',').collect();
+    let yaws: usize = a[3].parse()?;
+    let cfg: SimConfig = match a.get(4) {
+        Some(p) => toml::from_str(&std::fs::read_to_string(p)?)?,
+        None => SimConfig::default(),
+    };
+    let lib = load_dir(&dir, cfg.objects.max_mesh_parts, cfg.objects.max_part_vertices)?;
+    let mut env = BinPickingEnv::new(cfg.clone())?;
+    let res = cfg.view.size / cfg.view.pixels as f32;
+    let offsets_cm = [0.0f32, 1.5, 3.0, 4.5, 6.0, 8.0];
+    // OFFSETS_AT=x,y: where the object is dropped (metres from the tray centre; default the centre).
+    let at: Vec<f32> = match std::env::var("OFFSETS_AT") {
+        Ok(s) => s.split(',').map(|v| v.parse()).collect::<Result<_, _>>()?,
+        Err(_) => vec![0.0, 0.0],
+    };
+    for name in names {
+        let obj = lib.objects.iter().find(|o| o.name.contains(name)).ok_or(format!("no mesh named {name}"))?;
+        let mut wins = vec![0usize; offsets_cm.len()];
+        let mut lengths = Vec::new();
+        for y in 0..yaws {
+            let yaw = y as f32 * 2.1;
+            for (k, d) in offsets_cm.iter().enumerate() {
+                let pose = Pose::from_parts(Vector::new(at[0], at[1], 0.1), Rotation::from_rotation_z(yaw));
+                env.reset_with_objects(y as u64, &[(obj.clone(), pose, [0.8; 3], Some(cfg.objects.mesh_mass))])?;
+                let obs = env.observe().clone();
+                let pts = object_pixels(&obs.ids, 1);
+                if pts.is_empty() {
+                    continue;
+                }
+                let (mr, mc, major) = principal_axis(&pts);
+                if k == 0 {
+                    let along: Vec<f32> = pts.iter().map(|(r, c)| (r - mr) * major.cos() + (c - mc) * major.sin()).collect();
+                    let len = along.iter().cloned().fold(f32::MIN, f32::max) - along.iter().cloned().fold(f32::MAX, f32::min);
+                    lengths.push(len * res * 100.0);
+                }
+                let dpx = d / 100.0 / res;
+                let (r, c) = (mr + dpx * major.cos(), mc + dpx * major.sin());
+                // Far offsets can leave the image near a wall: those count as failures.
+                let Ok(o) = env.step(GraspAction { row: r, col: c, theta: major + std::f32::consts::FRAC_PI_2 }) else { continue };
+                wins[k] += o.report.success as usize;
+                if std::env::var("OFFSETS_VERBOSE").is_ok() {
+                    let r = &o.report;
+                    println!("  yaw {yaw:.1} offset {d}: success {} blocked {} empty {} target_z {:.4} reached_z {:.4} top {:.4}",
+                        r.success, r.blocked, r.closed_empty, r.target_z, r.reached_z,
+                        pts.iter().map(|&(r, c)| *obs.heightmap.get(r as usize, c as usize)).fold(0.0f32, f32::max));
+                }
+            }
+        }
+        let len = lengths.iter().sum::<f32>() / lengths.len().max(1) as f32;
+        println!("{name} length {len:.1} cm: successes at offsets {offsets_cm:?} cm = {wins:?} of {yaws}");
+    }
+    Ok(())
+}
