@@ -18,6 +18,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Ok(s) => s.split(',').map(|v| v.parse()).collect::<Result<_, _>>()?,
         Err(_) => vec![0.0, 0.0],
     };
+    if at.len() != 2 {
+        return Err(format!("ALONE_AT needs two numbers x,y, got {at:?}").into());
+    }
     let sim = SimConfig::default();
     let lib = load_dir(&dir, sim.objects.max_mesh_parts, sim.objects.max_part_vertices)?;
     let mut env = common::default_env(None)?;

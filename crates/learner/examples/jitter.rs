@@ -1,7 +1,8 @@
 //! Development diagnostic: how sensitive a grasp's outcome is to small changes of the action.
 //! For the first grasp of each evaluation episode, the saved networks choose greedily; the
 //! episode is then reset (bit-identically) and that grasp re-run with the pixel moved by
-//! ±DELTA px along rows and columns and the angle turned by ±DEG degrees. One JSON line per
+//! ±DELTA px along rows and columns and the angle turned by ±DEG degrees (variant 1 repeats the
+//! unchanged grasp: it must agree with variant 0, the check that resets are bit-identical). One JSON line per
 //! episode: the chosen action and the outcome of each variant.
 //!
 //! cargo run --release --example jitter -- Q1 Q2 EPISODES SEED OUT.jsonl [OBJECTS_DIR|-] [LEARNER_TOML|-] [DELTA_PX] [DEG]

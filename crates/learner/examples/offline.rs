@@ -66,6 +66,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         agent.q1.load(&dir.join("q1.safetensors"))?;
         agent.q2.load(&dir.join("q2.safetensors"))?;
     }
+    // OFFLINE_BUFFER=DIR (a run's checkpoint folder): train on that run's replay buffer (and
+    // continue its Adam state) instead of the random training grasps: does a trained agent gain
+    // from more SGD steps on the data it already has? Loaded before any grasp, so that a bad
+    // folder fails at once.
+    let run_buffer = match std::env::var("OFFLINE_BUFFER") {
+        Ok(dir) => {
+            let dir = std::path::PathBuf::from(dir);
+            let named = Tensor::read_safetensors(dir.join("buffer.safetensors"))?;
+            let buf = ReplayBuffer::from_tensors(&named)?;
+            agent.opt1.load(&dir.join("opt1.safetensors"))?;
+            agent.opt2.load(&dir.join("opt2.safetensors"))?;
+            println!("{{\"buffer_grasps\":{}}}", buf.grasps());
+            Some(buf)
+        }
+        Err(_) => None,
+    };
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     let mut grasps = Vec::new();
     let mut ep = seed * 10_000;
@@ -86,26 +102,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let held = if std::env::var("OFFLINE_ON_TRAIN").is_ok() { train } else { held };
     let pos = |g: &[Grasp]| g.iter().filter(|x| x.reward > 0.0).count();
     println!("{{\"train\":{ntrain},\"train_success\":{},\"held\":{nheld},\"held_success\":{}}}", pos(train), pos(held));
-    let mut buf = ReplayBuffer::new(100_000);
     let angles = agent.angles();
     let ac = cfg.agent.clone();
-    for g in train {
-        let augs: Vec<_> = (0..ac.augment_copies)
-            .map(|_| sample_augment(&mut rng, view.pixels, view.action_border, g.row, g.col, ac.augment_translation_std, ac.augment_rotate, ac.augment_flip))
-            .collect();
-        buf.push(g.clone(), &augs);
-    }
-    // OFFLINE_BUFFER=DIR (a run's checkpoint folder): train on that run's replay buffer (and
-    // continue its Adam state) instead of the random grasps: does a trained agent gain from
-    // more SGD steps on the data it already has?
-    if let Ok(dir) = std::env::var("OFFLINE_BUFFER") {
-        let dir = std::path::PathBuf::from(dir);
-        let named = Tensor::read_safetensors(dir.join("buffer.safetensors"))?;
-        buf = ReplayBuffer::from_tensors(&named)?;
-        agent.opt1.load(&dir.join("opt1.safetensors"))?;
-        agent.opt2.load(&dir.join("opt2.safetensors"))?;
-        println!("{{\"buffer_grasps\":{}}}", buf.grasps());
-    }
+    let buf = match run_buffer {
+        Some(b) => b,
+        None => {
+            let mut buf = ReplayBuffer::new(100_000);
+            for g in train {
+                let augs: Vec<_> = (0..ac.augment_copies)
+                    .map(|_| sample_augment(&mut rng, view.pixels, view.action_border, g.row, g.col, ac.augment_translation_std, ac.augment_rotate, ac.augment_flip))
+                    .collect();
+                buf.push(g.clone(), &augs);
+            }
+            buf
+        }
+    };
     let labels: Vec<bool> = held.iter().map(|g| g.reward > 0.0).collect();
     let mut terms = Vec::new();
     // OFFLINE_EMA=β: also keeps an exponential moving average of the weights (Polyak) and

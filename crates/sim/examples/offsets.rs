@@ -4,9 +4,9 @@
 //! the success count at each offset over the yaws tried.
 //!
 //! cargo run --release -p symgrasp-sim --example offsets -- OBJECTS_DIR NAME[,NAME…] YAWS [SIM_TOML]
-use sim::grid::{object_pixels, principal_axis};
+use sim::grid::{object_pixels, object_top, principal_axis};
 use sim::mesh::load_dir;
-use sim::{BinPickingEnv, GraspAction, GraspEnv, SimConfig};
+use sim::{BinPickingEnv, GraspAction, GraspEnv, SimConfig, SimError};
 use rapier3d::prelude::*;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -27,6 +27,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Ok(s) => s.split(',').map(|v| v.parse()).collect::<Result<_, _>>()?,
         Err(_) => vec![0.0, 0.0],
     };
+    if at.len() != 2 {
+        return Err(format!("OFFSETS_AT needs two numbers x,y, got {at:?}").into());
+    }
+    let verbose = std::env::var("OFFSETS_VERBOSE").is_ok();
     for name in names {
         let obj = lib.objects.iter().find(|o| o.name.contains(name)).ok_or(format!("no mesh named {name}"))?;
         let mut wins = vec![0usize; offsets_cm.len()];
@@ -49,14 +53,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 }
                 let dpx = d / 100.0 / res;
                 let (r, c) = (mr + dpx * major.cos(), mc + dpx * major.sin());
-                // Far offsets can leave the image near a wall: those count as failures.
-                let Ok(o) = env.step(GraspAction { row: r, col: c, theta: major + std::f32::consts::FRAC_PI_2 }) else { continue };
+                // Far offsets can leave the image near a wall: those count as failures. Any
+                // other error is a real one.
+                let o = match env.step(GraspAction { row: r, col: c, theta: major + std::f32::consts::FRAC_PI_2 }) {
+                    Ok(o) => o,
+                    Err(SimError::Action(_)) => continue,
+                    Err(e) => return Err(e.into()),
+                };
                 wins[k] += o.report.success as usize;
-                if std::env::var("OFFSETS_VERBOSE").is_ok() {
+                if verbose {
                     let r = &o.report;
                     println!("  yaw {yaw:.1} offset {d}: success {} blocked {} empty {} target_z {:.4} reached_z {:.4} top {:.4}",
-                        r.success, r.blocked, r.closed_empty, r.target_z, r.reached_z,
-                        pts.iter().map(|&(r, c)| *obs.heightmap.get(r as usize, c as usize)).fold(0.0f32, f32::max));
+                        r.success, r.blocked, r.closed_empty, r.target_z, r.reached_z, object_top(&obs.heightmap, &obs.ids, 1));
                 }
             }
         }

@@ -83,7 +83,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if let Some(d) = dump.as_mut() {
             use std::io::Write;
             // The target's highest visible point, in the observation the grasp was chosen on.
-            let target_top = if id != 0 { sim::grid::object_pixels(&obs.ids, id).iter().map(|&(pr, pc)| *obs.heightmap.get(pr as usize, pc as usize)).fold(0.0f32, f32::max) } else { 0.0 };
+            let target_top = if id != 0 { sim::grid::object_top(&obs.heightmap, &obs.ids, id) } else { 0.0 };
             let rep = &o.report;
             writeln!(d, "{}", serde_json::json!({"id": id, "top": target_top, "pix_h": obs.heightmap.get(r, c), "bucket": b, "success": rep.success, "object": rep.object, "blocked": rep.blocked, "empty": rep.closed_empty, "tz": rep.target_z, "rz": rep.reached_z, "hit": rep.hit_objects, "tray": rep.hit_tray}))?;
         }

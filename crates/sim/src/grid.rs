@@ -141,6 +141,12 @@ pub fn minor_axis_error(ids: &Grid<u16>, id: u16, theta: f32) -> Option<f32> {
     Some(if d > FRAC_PI_2 { PI - d } else { d })
 }
 
+/// The highest point of the object under `id` in a heightmap (0 where no pixel carries it).
+/// A development measure, like `object_pixels` (the agent never sees ids).
+pub fn object_top(heightmap: &Grid<f32>, ids: &Grid<u16>, id: u16) -> f32 {
+    heightmap.data.iter().zip(&ids.data).filter(|(_, i)| **i == id).map(|(h, _)| *h).fold(0.0, f32::max)
+}
+
 /// The (row, col) positions of the pixels that carry `id` in an id image.
 pub fn object_pixels(ids: &Grid<u16>, id: u16) -> Vec<(f32, f32)> {
     (0..ids.rows)

@@ -51,7 +51,7 @@ fn settled_cylinder_renders_at_its_true_height() {
     let pose = Pose::from_parts(Vector::new(0.0, 0.0, 0.05), Rotation::from_rotation_z(0.3));
     env.reset_with_objects(0, &[(obj, pose, GREY, None)]).unwrap();
     let obs = env.observe();
-    let top = obs.heightmap.data.iter().zip(&obs.ids.data).filter(|(_, id)| **id == 1).map(|(h, _)| *h).fold(0.0f32, f32::max);
+    let top = sim::grid::object_top(&obs.heightmap, &obs.ids, 1);
     assert!((top - 2.0 * r).abs() < 1e-3, "rendered top {top}, analytic {}", 2.0 * r);
 }
 

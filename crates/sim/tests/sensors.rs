@@ -117,15 +117,14 @@ fn image_convention_with_a_known_box() {
     let yaw = 30f32.to_radians();
     let f = draw(&shape, Pose::from_parts(Vector::new(0.05, 0.0, 0.01), Rotation::from_rotation_z(yaw)));
     let view = View::default();
-    let px: Vec<(f32, f32)> =
-        (0..128).flat_map(|r| (0..128).map(move |c| (r, c))).filter(|&(r, c)| f.ids[(r, c)] == 1).map(|(r, c)| (r as f32, c as f32)).collect();
+    let px = sim::grid::object_pixels(&f.ids, 1);
     let (mr, mc, angle) = sim::grid::principal_axis(&px);
     let [er, ec] = view.world_to_pixel(0.05, 0.0);
     assert!((mr - er).abs() < 0.5 && (mc - ec).abs() < 0.5, "centroid ({mr},{mc}) vs ({er},{ec})");
     assert!(mr > 63.5 + 10.0, "+x must be towards larger rows");
     assert!((angle - yaw).abs() < 0.05, "long axis at {} rad, expected {yaw}", angle);
     // Heights: top at 2 cm, RGB drawn in the object colour, floor at 0.
-    let top = px.iter().map(|&(r, c)| f.heightmap[(r as usize, c as usize)]).fold(0.0f32, f32::max);
+    let top = sim::grid::object_top(&f.heightmap, &f.ids, 1);
     assert!((top - 0.02).abs() < 1e-4, "box top {top}");
     assert!(f.heightmap[(64, 20)] == 0.0 && f.ids[(64, 20)] == 0);
 }
