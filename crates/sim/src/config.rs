@@ -217,6 +217,13 @@ pub struct GripperConfig {
     /// An object counts as grasped once it has risen this much.
     pub success_rise: f32,
     pub z_rule: ZRule,
+    /// Torsional friction of the finger pads, as the lever of a soft-finger contact, metres:
+    /// each finger resists the held object's turning about the closing axis with up to
+    /// friction × normal force × this. Why: rapier has no spinning friction, and a flat pad
+    /// touching a rounded hull meets it at a single point, so an object held off its centre
+    /// of mass pivots freely between the fingers and swings out; a real rubber pad's contact
+    /// patch resists that twist. 0 turns it off.
+    pub pad_torsion_radius: f32,
 }
 
 impl Default for GripperConfig {
@@ -238,6 +245,7 @@ impl Default for GripperConfig {
             hold_s: 0.25,
             success_rise: 0.1,
             z_rule: ZRule::Patch { half: 2, offset: 0.03, min: 0.004 },
+            pad_torsion_radius: 0.0,
         }
     }
 }

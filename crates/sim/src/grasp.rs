@@ -62,6 +62,42 @@ fn touch_report(scene: &Scene, objects: &mut BTreeSet<u16>, tray: &mut bool) {
     }
 }
 
+/// One step of the finger pads' torsional friction (`GripperConfig::pad_torsion_radius`):
+/// every object a finger touches has its turning about the closing axis `axis` braked by up
+/// to friction × the normal impulse of the last step × the radius, per finger, and by no more
+/// than what stops it. The palm never turns, so that turning is the object's own.
+fn pad_torsion(scene: &mut Scene, axis: Vector) {
+    let g = &scene.config.gripper;
+    let radius = g.pad_torsion_radius;
+    if radius <= 0.0 {
+        return;
+    }
+    // The pads combine friction with the Max rule (gripper.rs).
+    let mu = g.finger_friction.max(scene.config.objects.friction);
+    let mut loads: Vec<(usize, f32)> = Vec::new();
+    for fc in scene.gripper.finger_colliders {
+        for pair in scene.world.narrow_phase.contact_pairs_with(fc) {
+            if !pair.has_any_active_contact() {
+                continue;
+            }
+            let other = if pair.collider1 == fc { pair.collider2 } else { pair.collider1 };
+            if let Some(i) = scene.object_index(other) {
+                loads.push((i, pair.total_impulse_magnitude()));
+            }
+        }
+    }
+    for (i, normal_impulse) in loads {
+        let body = &mut scene.world.bodies[scene.objects[i].body];
+        let inv_inertia = (body.mass_properties().effective_world_inv_inertia * axis).dot(axis);
+        if inv_inertia <= 0.0 {
+            continue;
+        }
+        let stop = body.angvel().dot(axis) / inv_inertia;
+        let cap = mu * normal_impulse * radius;
+        body.apply_torque_impulse(-stop.clamp(-cap, cap) * axis, true);
+    }
+}
+
 impl Scene {
     /// Executes a top-down grasp with the fingertips aimed at height `z` at (x, y), closing
     /// along the direction θ (yaw; θ = 0 closes along world x).
@@ -123,8 +159,10 @@ impl Scene {
         let mut still = 0;
         let mut last = gripper.opening(&self.world);
         let mut ignore = BTreeSet::new();
+        let axis = Vector::new(theta.cos(), theta.sin(), 0.0);
         for _ in 0..close_limit {
             gripper.move_palm(&mut self.world, palm_at);
+            pad_torsion(self, axis);
             self.step();
             touch_report(self, &mut ignore, &mut hit_tray);
             let now = gripper.opening(&self.world);
@@ -143,6 +181,7 @@ impl Scene {
             for k in 1..=lift_steps + hold_steps {
                 let up = (k.min(lift_steps) as f32 / lift_steps as f32) * g.lift_height;
                 gripper.move_palm(&mut self.world, palm_at + Vector::new(0.0, 0.0, up));
+                pad_torsion(self, axis);
                 self.step();
             }
         }
