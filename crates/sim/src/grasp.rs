@@ -27,6 +27,9 @@ pub struct GraspReport {
     pub blocked: bool,
     /// The fingers closed completely: nothing was between them.
     pub closed_empty: bool,
+    /// How far the lifted object turned between the fingers closing on it and the end of the
+    /// hold, radians (None when nothing was lifted): an object that pivots in the grasp.
+    pub turn_while_held: Option<f32>,
     /// Fingertip height aimed at, and reached.
     pub target_z: f32,
     pub reached_z: f32,
@@ -62,39 +65,69 @@ fn touch_report(scene: &Scene, objects: &mut BTreeSet<u16>, tray: &mut bool) {
     }
 }
 
-/// One step of the finger pads' torsional friction (`GripperConfig::pad_torsion_radius`):
-/// every object a finger touches has its turning about the closing axis `axis` braked by up
-/// to friction × the normal impulse of the last step × the radius, per finger, and by no more
-/// than what stops it. The palm never turns, so that turning is the object's own.
-fn pad_torsion(scene: &mut Scene, axis: Vector) {
-    let g = &scene.config.gripper;
-    let radius = g.pad_torsion_radius;
-    if radius <= 0.0 {
-        return;
-    }
-    // The pads combine friction with the Max rule (gripper.rs).
-    let mu = g.finger_friction.max(scene.config.objects.friction);
-    let mut loads: Vec<(usize, f32)> = Vec::new();
-    for fc in scene.gripper.finger_colliders {
-        for pair in scene.world.narrow_phase.contact_pairs_with(fc) {
-            if !pair.has_any_active_contact() {
-                continue;
-            }
-            let other = if pair.collider1 == fc { pair.collider2 } else { pair.collider1 };
-            if let Some(i) = scene.object_index(other) {
-                loads.push((i, pair.total_impulse_magnitude()));
+/// The finger pads' torsional friction (`GripperConfig::pad_torsion_radius`), while the
+/// fingers hold something: one joint per finger in contact with an object, free in every
+/// direction but with a velocity motor about the closing axis whose torque is capped at
+/// friction × finger force × radius. Solved with the contacts, so it holds a static load
+/// (a brake applied as an impulse between steps does not: gravity turns a light object
+/// back within the step). A joint goes as soon as its finger stops touching the object.
+struct PadTwist {
+    joints: Vec<(ColliderHandle, ColliderHandle, ImpulseJointHandle)>,
+}
+
+/// A finger touches a collider.
+fn touching(scene: &Scene, finger: ColliderHandle, other: ColliderHandle) -> bool {
+    scene.world.narrow_phase.contact_pair(finger, other).is_some_and(|p| p.has_any_active_contact())
+}
+
+impl PadTwist {
+    fn grip(scene: &mut Scene) -> PadTwist {
+        let g = &scene.config.gripper;
+        let mut joints = Vec::new();
+        if g.pad_torsion_radius <= 0.0 {
+            return PadTwist { joints };
+        }
+        // The pads combine friction with the Max rule (gripper.rs).
+        let torque = g.finger_friction.max(scene.config.objects.friction) * g.finger_force * g.pad_torsion_radius;
+        for (finger_body, finger) in scene.gripper.fingers.into_iter().zip(scene.gripper.finger_colliders) {
+            for i in 0..scene.objects.len() {
+                let (body, collider) = (scene.objects[i].body, scene.objects[i].collider);
+                if !touching(scene, finger, collider) {
+                    continue;
+                }
+                // Both frames start at the finger's pose, so the motor's x axis is the closing
+                // axis (the finger's x) and the joint exerts nothing until the object turns.
+                let finger_pose = *scene.world.bodies[finger_body].position();
+                let in_object = scene.world.bodies[body].position().inverse() * finger_pose;
+                let joint = GenericJointBuilder::new(JointAxesMask::empty())
+                    .local_frame1(Pose::IDENTITY)
+                    .local_frame2(in_object)
+                    .motor_model(JointAxis::AngX, MotorModel::ForceBased)
+                    .motor_velocity(JointAxis::AngX, 0.0, 1000.0)
+                    .motor_max_force(JointAxis::AngX, torque)
+                    .contacts_enabled(true);
+                let handle = scene.world.insert_impulse_joint(finger_body, body, joint);
+                joints.push((finger, collider, handle));
             }
         }
+        PadTwist { joints }
     }
-    for (i, normal_impulse) in loads {
-        let body = &mut scene.world.bodies[scene.objects[i].body];
-        let inv_inertia = (body.mass_properties().effective_world_inv_inertia * axis).dot(axis);
-        if inv_inertia <= 0.0 {
-            continue;
+
+    /// Drops the joints of fingers that no longer touch their object.
+    fn release_lost(&mut self, scene: &mut Scene) {
+        self.joints.retain(|&(finger, collider, handle)| {
+            let kept = touching(scene, finger, collider);
+            if !kept {
+                scene.world.remove_impulse_joint(handle);
+            }
+            kept
+        });
+    }
+
+    fn release(self, scene: &mut Scene) {
+        for (_, _, handle) in self.joints {
+            scene.world.remove_impulse_joint(handle);
         }
-        let stop = body.angvel().dot(axis) / inv_inertia;
-        let cap = mu * normal_impulse * radius;
-        body.apply_torque_impulse(-stop.clamp(-cap, cap) * axis, true);
     }
 }
 
@@ -159,10 +192,8 @@ impl Scene {
         let mut still = 0;
         let mut last = gripper.opening(&self.world);
         let mut ignore = BTreeSet::new();
-        let axis = Vector::new(theta.cos(), theta.sin(), 0.0);
         for _ in 0..close_limit {
             gripper.move_palm(&mut self.world, palm_at);
-            pad_torsion(self, axis);
             self.step();
             touch_report(self, &mut ignore, &mut hit_tray);
             let now = gripper.opening(&self.world);
@@ -175,15 +206,18 @@ impl Scene {
 
         // Lift, unless the fingers closed on nothing.
         let closed_empty = last < 2e-3;
+        let closed_on: Vec<Rotation> = self.objects.iter().map(|o| *self.world.bodies[o.body].rotation()).collect();
         if !closed_empty {
+            let mut twist = PadTwist::grip(self);
             let lift_steps = (g.lift_height / g.lift_speed * hz).ceil() as usize;
             let hold_steps = (g.hold_s * hz).ceil() as usize;
             for k in 1..=lift_steps + hold_steps {
                 let up = (k.min(lift_steps) as f32 / lift_steps as f32) * g.lift_height;
                 gripper.move_palm(&mut self.world, palm_at + Vector::new(0.0, 0.0, up));
-                pad_torsion(self, axis);
                 self.step();
+                twist.release_lost(self);
             }
+            twist.release(self);
         }
 
         // Success: the object that rose the most, if it rose enough. It leaves the scene.
@@ -194,6 +228,7 @@ impl Scene {
                 best = Some((i, rise));
             }
         }
+        let turn_while_held = best.map(|(i, _)| closed_on[i].angle_between(*self.world.bodies[self.objects[i].body].rotation()));
         let lifted = best.map(|(i, _)| self.remove_object(i));
         self.park_gripper();
         let settle_max = self.config.physics.settle_max_attempt_s;
@@ -210,6 +245,7 @@ impl Scene {
             hit_objects,
             blocked,
             closed_empty,
+            turn_while_held,
             target_z: z,
             reached_z,
             sim_s: steps as f32 * dt,
