@@ -170,7 +170,7 @@ pub fn run(args: &Args, threads: usize) -> Result<()> {
     let reps = args.reps;
     let (q1cfg, q2cfg) = match args.nets.as_str() {
         "paper" => (Q1Config::paper(), Q2Config::paper()),
-        "small" => (Q1Config { fields: vec![4, 8, 16, 32], ..Q1Config::paper() }, Q2Config { fields: vec![2, 4, 8, 16], ..Q2Config::paper() }),
+        "small" => (Q1Config { fields: vec![4, 8, 16, 32], head_channels: 0, ..Q1Config::paper() }, Q2Config { fields: vec![2, 4, 8, 16], ..Q2Config::paper() }),
         other => anyhow::bail!("--nets must be `paper` or `small`, got {other:?}"),
     };
     let mut nets = Map::new();

@@ -187,7 +187,7 @@ impl LearnerConfig {
     pub fn fast() -> Self {
         LearnerConfig {
             preset: "fast".into(),
-            q1: Q1Config { rotations: 4, flip: true, fields: vec![2, 4, 8, 8], kernel: 3 },
+            q1: Q1Config { rotations: 4, flip: true, fields: vec![2, 4, 8, 8], kernel: 3, head_channels: 0 },
             q1_downsample: 2,
             q2: Q2Config { rotations: 16, fields: vec![2, 4, 8, 8], first_kernel: 7, block_kernel: 5, crop: 32, primitives: 1 },
             input_scale: 20.0,

@@ -202,11 +202,22 @@ pub struct Q1Config {
     /// regular fields per stage, finest first (paper: 16, 32, 64, 128)
     pub fields: Vec<usize>,
     pub kernel: usize,
+    /// Scalar channels of the head's hidden layer (regular → trivial conv, ReLU, 1×1 to the
+    /// two logits); 0 means `fields[0]`, as in the original (16). Why a key of its own: with
+    /// `fields[0]` = 2 the whole Q map hangs on two ReLU channels, which died (a constant map)
+    /// in some online runs and tie every pixel where both are off.
+    #[serde(default)]
+    pub head_channels: usize,
 }
 
 impl Q1Config {
     pub fn paper() -> Q1Config {
-        Q1Config { rotations: 4, flip: true, fields: vec![16, 32, 64, 128], kernel: 3 }
+        Q1Config { rotations: 4, flip: true, fields: vec![16, 32, 64, 128], kernel: 3, head_channels: 16 }
+    }
+
+    /// The head's hidden scalar channels (`head_channels`, or `fields[0]` when 0).
+    pub fn head_width(&self) -> usize {
+        if self.head_channels == 0 { self.fields[0] } else { self.head_channels }
     }
 }
 
@@ -267,7 +278,7 @@ impl Q1Net {
             dec.push(ResBlock::new(&(&root / format!("dec{i}")), &format!("q1.dec{i}"), &reg(cur + skip)?, &reg(out)?, k, mode)?);
             cur = out;
         }
-        let triv = FieldType::trivial(&g, f[0])?;
+        let triv = FieldType::trivial(&g, cfg.head_width())?;
         let head1 = R2Conv::build(&(&root / "head1"), "q1.head1", &reg(cur)?, &triv, ConvSpec::same(k), mode)?;
         let head_relu = Pointwise::relu("q1.head_relu", &triv)?;
         let head2 = R2Conv::build(&(&root / "head2"), "q1.head2", &triv, &FieldType::trivial(&g, 2)?, ConvSpec::same(1), mode)?;

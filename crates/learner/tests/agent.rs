@@ -13,7 +13,7 @@ use tch::{Device, Kind, Reduction, Tensor};
 fn tiny(side: usize, border: usize, k: usize) -> Agent {
     tch::manual_seed(3);
     let mut cfg = LearnerConfig::fast();
-    cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3 };
+    cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3, head_channels: 0 };
     cfg.q1_downsample = 1;
     cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1 };
     // The paper's agent settings (Huber, L1'' over the whole region), which the hand-made
@@ -292,7 +292,7 @@ fn rotated_scene_rotates_q1_and_shifts_q2() {
         let side = 32;
         tch::manual_seed(8);
         let mut cfg = LearnerConfig::fast();
-        cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3 };
+        cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3, head_channels: 0 };
         cfg.q1_downsample = downsample;
         cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1 };
         cfg.head_init_scale = 0.05; // zeroed heads would give constant maps, a check that cannot fail
@@ -487,7 +487,7 @@ fn fast_preset_starts_at_one_half_everywhere() {
 #[test]
 fn q2_can_have_its_own_learning_rate() {
     let mut cfg = LearnerConfig::paper();
-    cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3 };
+    cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3, head_channels: 0 };
     cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1 };
     let same = Agent::new(&cfg, 32, 8, Device::Cpu).unwrap();
     assert_eq!((same.opt1.lr, same.opt2.lr), (cfg.agent.lr, cfg.agent.lr));

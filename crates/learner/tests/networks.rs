@@ -6,7 +6,7 @@ use learner::{EquiNet, Q1Config, Q1Net, Q2Config, Q2Net};
 use tch::{Device, Kind, Tensor};
 
 fn small_q1() -> Q1Config {
-    Q1Config { fields: vec![2, 3, 4, 4], ..Q1Config::paper() }
+    Q1Config { fields: vec![2, 3, 4, 4], head_channels: 0, ..Q1Config::paper() }
 }
 fn small_q2() -> Q2Config {
     Q2Config { fields: vec![2, 3, 3, 4], ..Q2Config::paper() }
@@ -26,7 +26,7 @@ fn q1_is_d4_equivariant_end_to_end() {
     // libtorch's threaded reduction order even when seeded), so the bound is 1e-4: still four
     // orders of magnitude below the O(0.1) relative error of a broken symmetry.
     tch::manual_seed(0);
-    for cfg in [small_q1(), Q1Config::paper()] {
+    for cfg in [small_q1(), Q1Config { head_channels: 5, ..small_q1() }, Q1Config::paper()] {
         let q1 = Q1Net::new(&cfg, Device::Cpu, ConvMode::Equivariant).unwrap();
         let d4 = Group::dihedral(4).unwrap();
         let t = FieldType::trivial(&d4, 1).unwrap();
@@ -34,6 +34,24 @@ fn q1_is_d4_equivariant_end_to_end() {
         let err = tch::no_grad(|| exact_equivariance_error(&t, &t, &x, &|x| q1.forward(x)).unwrap());
         assert!(err <= 1e-4, "q1 {:?}: {err:e}", cfg.fields);
     }
+}
+
+/// `head_channels` widens only the head's hidden scalar layer; a config without the key (a run
+/// saved before it existed) keeps the old head, `fields[0]` channels wide.
+#[test]
+fn q1_head_width_is_its_own_key() {
+    let old: Q1Config = toml::from_str("rotations = 4\nflip = true\nfields = [2, 3, 4, 4]\nkernel = 3\n").unwrap();
+    assert_eq!(old, small_q1());
+    assert_eq!(old.head_width(), 2);
+    let params = |head_channels| {
+        Q1Net::new(&Q1Config { head_channels, ..old.clone() }, Device::Cpu, ConvMode::Equivariant).unwrap().num_params()
+    };
+    let narrow = params(0);
+    assert_eq!(params(2), narrow);
+    // Each extra hidden scalar adds the same parameters (its head1 coefficients and bias, one
+    // weight per logit in head2): the count grows linearly, nothing else changes.
+    let (plus7, plus14) = (params(9) - narrow, params(16) - narrow);
+    assert!(plus7 > 0 && plus14 == 2 * plus7, "{narrow} → +7: {plus7}, +14: {plus14}");
 }
 
 #[test]

@@ -8,7 +8,7 @@ use tch::Device;
 
 fn tiny_run(grasps: usize) -> RunConfig {
     let mut l = LearnerConfig::fast();
-    l.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 1, 1, 1], kernel: 3 };
+    l.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 1, 1, 1], kernel: 3, head_channels: 0 };
     l.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 32, primitives: 1 };
     l.agent.random_grasps = 3;
     l.agent.training_offset = 3;

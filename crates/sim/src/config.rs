@@ -328,6 +328,9 @@ impl SimConfig {
         if !(g.push_force > 0.0 && g.push_force <= 1000.0) {
             return bad("gripper.push_force must be in (0, 1000] N");
         }
+        if !(0.0..=0.05).contains(&g.pad_torsion_radius) {
+            return bad("gripper.pad_torsion_radius must be in [0, 0.05] m (0 turns it off)");
+        }
         if g.finger_size.iter().any(|s| !(*s > 0.0)) {
             return bad("gripper.finger_size entries must be > 0");
         }

@@ -148,6 +148,9 @@ fn invalid_configs_are_refused_by_name() {
     let mut c = SimConfig::default();
     c.physics.rate_hz = f32::NAN;
     assert!(BinPickingEnv::new(c).err().unwrap().to_string().contains("rate_hz"));
+    let mut c = SimConfig::default();
+    c.gripper.pad_torsion_radius = f32::NAN;
+    assert!(BinPickingEnv::new(c).err().unwrap().to_string().contains("pad_torsion_radius"));
 }
 
 /// A finger that lands on top of a block resting on the floor cannot push it down: the
@@ -167,4 +170,45 @@ fn finger_landing_on_a_block_is_stopped_by_it() {
     assert_eq!(env.objects_left(), 1);
     let z = env.scene().world.bodies[env.scene().objects[0].body].translation().z;
     assert!((z - 0.02).abs() < 1.5e-3, "block centre at {z} m after the attempt (0.02 m resting)");
+}
+
+/// A "lollipop": a 2-cm ball with a 10-cm stick, whose centre of mass lies 2 cm along the
+/// stick from the ball's centre. Grasped at the ball across the stick, each flat pad meets the
+/// ball at one point, so nothing but the pads' torsional friction keeps the stick from
+/// swinging down about the closing axis (rapier has no spinning friction: physics-notes §4).
+fn lollipop_turn(pad_torsion_radius: f32) -> sim::grasp::GraspReport {
+    let mut cfg = SimConfig::default();
+    cfg.gripper.pad_torsion_radius = pad_torsion_radius;
+    let stick = 0.1;
+    let obj = ObjectShape {
+        name: "lollipop".into(),
+        parts: vec![
+            sim::shape::Part { pose: Pose::IDENTITY, shape: SharedShape::ball(0.02) },
+            sim::shape::Part {
+                pose: Pose::from_translation(Vector::new(0.0, 0.02 + stick / 2.0, 0.0)),
+                shape: SharedShape::cuboid(0.006, stick / 2.0, 0.006),
+            },
+        ],
+    };
+    let mut env = BinPickingEnv::new(cfg).unwrap();
+    let pose = Pose::from_parts(Vector::new(0.0, -0.03, 0.03), Rotation::from_rotation_z(0.4));
+    env.reset_with_objects(1, &[(obj, pose, GREY, Some(0.15))]).unwrap();
+    let at = *env.scene().world.bodies[env.scene().objects[0].body].position();
+    let [row, col] = env.view().world_to_pixel(at.translation.x, at.translation.y);
+    let along = at.rotation * Vector::Y;
+    let theta = along.y.atan2(along.x) + FRAC_PI_2;
+    env.step(GraspAction { row, col, theta }).unwrap().report
+}
+
+#[test]
+fn pad_torsion_holds_an_object_grasped_off_its_centre_of_mass() {
+    let held = lollipop_turn(0.003);
+    assert!(held.success, "{held:?}");
+    let turn = held.turn_while_held.unwrap();
+    assert!(turn < 0.05, "the lollipop turned {turn} rad in a grasp with pad torsion");
+    // Without it the stick swings down in the fingers: the rapier behaviour the pad model
+    // corrects (if a rapier upgrade adds spinning friction, this is where it shows).
+    let free = lollipop_turn(0.0);
+    let turn = free.turn_while_held.unwrap_or(f32::INFINITY);
+    assert!(turn > 0.5, "without pad torsion the lollipop turned only {turn} rad: {free:?}");
 }
