@@ -162,15 +162,27 @@ impl Agent {
 
     /// The logits behind `q1_map` (nearest upsampling commutes with the sigmoid).
     pub fn q1_logits(&self, hm: &Tensor) -> Result<Tensor> {
-        let d = self.cfg.q1_downsample as i64;
-        let hm = hm * self.cfg.input_scale;
-        if d == 1 {
-            return Ok(self.q1.forward_logits(&hm)?);
-        }
-        let small = hm.avg_pool2d([d, d], [d, d], [0, 0], false, true, None::<i64>);
-        let q = self.q1.forward_logits(&small)?;
         let n = self.side as i64;
+        let q = self.q1.forward_logits(&self.q1_input(hm))?;
+        if self.cfg.q1_downsample == 1 {
+            return Ok(q);
+        }
         Ok(q.upsample_nearest2d([n, n], None, None))
+    }
+
+    /// What q1 sees of heightmaps (B, 1, side, side): heights × `input_scale`, average-pooled
+    /// by `q1_downsample`, minus each image's mean with `q1_centre_input`.
+    pub fn q1_input(&self, hm: &Tensor) -> Tensor {
+        let d = self.cfg.q1_downsample as i64;
+        let mut x = hm * self.cfg.input_scale;
+        if d > 1 {
+            x = x.avg_pool2d([d, d], [d, d], [0, 0], false, true, None::<i64>);
+        }
+        if self.cfg.q1_centre_input {
+            // The image mean is invariant under the group, so this keeps q1 equivariant.
+            x = &x - x.mean_dim([2i64, 3].as_slice(), true, tch::Kind::Float);
+        }
+        x
     }
 
     /// Crops (B, 1, crop, crop) around heightmap pixels, edge-replicated; with `MinusZ` each

@@ -153,6 +153,13 @@ pub struct LearnerConfig {
     /// original). Small networks learn far faster on inputs of order one.
     #[serde(default = "one")]
     pub input_scale: f64,
+    /// q1 sees each heightmap minus its mean. Why: heights are ≥ 0 and most of the view is
+    /// above the floor (tray walls, objects), so a stem field whose filter sums below zero is
+    /// negative almost everywhere and its ReLU passes nothing; with the `fast` stem's two
+    /// fields a quarter of initialisations started with q1 blind (a constant Q map for
+    /// hundreds of grasps, README "Dead q1 stems"). Centred, every filter sees both signs.
+    #[serde(default)]
+    pub q1_centre_input: bool,
     /// The initial weights of both output layers are multiplied by this.
     #[serde(default = "one")]
     pub head_init_scale: f64,
@@ -175,6 +182,7 @@ impl LearnerConfig {
             q1_downsample: 1,
             q2: Q2Config::paper(),
             input_scale: 1.0,
+            q1_centre_input: false,
             head_init_scale: 1.0,
             agent: AgentConfig::default(),
             train: TrainConfig::default(),
@@ -191,6 +199,7 @@ impl LearnerConfig {
             q1_downsample: 2,
             q2: Q2Config { rotations: 16, fields: vec![2, 4, 8, 8], first_kernel: 7, block_kernel: 5, crop: 32, primitives: 1 },
             input_scale: 20.0,
+            q1_centre_input: false,
             // Zeroed output layers: both networks start at exactly Q = 0.5 on any input. With
             // small random heads the untrained q2 read anywhere from 0.15 to 0.97 on real crops
             // (saturated sigmoids, tiny gradients, failure targets near 1).

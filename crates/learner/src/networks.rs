@@ -293,25 +293,49 @@ impl Q1Net {
 
     /// The logits l1 − l0 behind `forward` (Q = sigmoid of them), for losses on logits.
     pub fn forward_logits(&self, heightmap: &Tensor) -> Result<Tensor> {
+        Ok(self.forward_traced(heightmap, &mut |_, _| {})?)
+    }
+
+    /// The fraction of positive activations after every ReLU'd stage (stem, encoder and
+    /// decoder blocks, head), for finding dead units: a stage at 0 passes nothing on, and the
+    /// Q map behind it is constant.
+    pub fn stage_activity(&self, heightmap: &Tensor) -> Result<Vec<(String, f64)>> {
+        let mut out = Vec::new();
+        tch::no_grad(|| {
+            self.forward_traced(heightmap, &mut |name, t| {
+                out.push((name.to_string(), t.gt(0.0).to_kind(tch::Kind::Float).mean(tch::Kind::Float).double_value(&[])));
+            })
+            .map(drop)
+        })?;
+        Ok(out)
+    }
+
+    /// `forward_logits`, calling `trace` with each ReLU'd stage's output.
+    fn forward_traced(&self, heightmap: &Tensor, trace: &mut dyn FnMut(&str, &Tensor)) -> Result<Tensor> {
         let div = 1i64 << (self.levels - 1);
         let x = input_tensor(heightmap, &self.in_type, "q1", |h, w| {
             (h % div != 0 || w % div != 0).then(|| format!("image size {h}×{w} must be divisible by {div}"))
         })?;
         let mut h = self.relu0.forward(&self.conv0.forward(&x)?)?;
+        trace("stem", &h.tensor);
         let mut skips = Vec::new();
         for (i, block) in self.enc.iter().enumerate() {
             if i > 0 {
                 h = self.pools[i - 1].forward(&h)?;
             }
             h = block.forward(&h)?;
+            trace(&format!("enc{i}"), &h.tensor);
             skips.push(h.shallow_clone());
         }
         for (j, block) in self.dec.iter().enumerate() {
             let level = self.levels - 1 - j; // the level h is at
             let up = self.ups[j].forward(&h)?;
             h = block.forward(&GTensor::cat(&[&up, &skips[level - 1]])?)?;
+            trace(&format!("dec{level}"), &h.tensor);
         }
-        let logits = self.head2.forward(&self.head_relu.forward(&self.head1.forward(&h)?)?)?;
+        let hidden = self.head_relu.forward(&self.head1.forward(&h)?)?;
+        trace("head", &hidden.tensor);
+        let logits = self.head2.forward(&hidden)?;
         // two-way softmax, keep channel 1: sigmoid(l1 − l0)
         let l = &logits.tensor;
         Ok(l.narrow(1, 1, 1) - l.narrow(1, 0, 1))

@@ -288,12 +288,13 @@ fn selection_respects_the_mask_and_refuses_bad_input() {
 /// q2 at the turned pixel gives the same values shifted by 4 angles (π/2).
 #[test]
 fn rotated_scene_rotates_q1_and_shifts_q2() {
-    for downsample in [1, 2] {
+    for (downsample, centre) in [(1, false), (2, false), (2, true)] {
         let side = 32;
         tch::manual_seed(8);
         let mut cfg = LearnerConfig::fast();
-        cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3, head_channels: 0 };
+        cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3, head_channels: 3 };
         cfg.q1_downsample = downsample;
+        cfg.q1_centre_input = centre;
         cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1 };
         cfg.head_init_scale = 0.05; // zeroed heads would give constant maps, a check that cannot fail
         let agent = Agent::new(&cfg, side, 8, Device::Cpu).unwrap();
@@ -303,7 +304,9 @@ fn rotated_scene_rotates_q1_and_shifts_q2() {
         let a = agent.q1_map(&turned).unwrap();
         let b = agent.q1_map(&hm).unwrap().rot90(1, [2, 3]);
         let err = (&a - &b).abs().max().double_value(&[]);
-        assert!(err < 1e-5, "q1 (downsample {downsample}) rotation error {err}");
+        assert!(err < 1e-5, "q1 (downsample {downsample}, centred {centre}) rotation error {err}");
+        let spread = (a.max() - a.min()).double_value(&[]);
+        assert!(spread > 1e-4, "q1's map is constant ({spread}): the check would be empty");
         // Pixel (r, c) goes to (side−1−c, r) under rot90 (row→col). A crop's centre lies half a
         // pixel before its pixel (index crop/2), so the crop at (side−c, r) of the turned map is
         // exactly the turned crop at (r, c): q2 must give the same values shifted by 4 angles.
@@ -497,4 +500,28 @@ fn q2_can_have_its_own_learning_rate() {
     let bad = cfg.with_overrides("[agent]\nq2_lr = 0.0\n").unwrap();
     let e = Agent::new(&bad, 32, 8, Device::Cpu).err().expect("q2_lr = 0 must be refused").to_string();
     assert!(e.contains("q2_lr"), "{e}");
+}
+
+/// With `q1_centre_input`, q1 sees each (scaled, pooled) heightmap minus its own mean, so a
+/// scene raised by a constant reads the same; without it q1 sees the heights as they are.
+#[test]
+fn centred_q1_input_ignores_a_constant_offset() {
+    let side = 32;
+    let mut cfg = LearnerConfig::fast();
+    cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3, head_channels: 3 };
+    cfg.q1_centre_input = true;
+    let agent = Agent::new(&cfg, side, 8, Device::Cpu).unwrap();
+    let map = random_map(side, 3);
+    let raised: Vec<f32> = map.iter().map(|h| h + 0.02).collect();
+    let x = agent.q1_input(&agent.heightmaps(&[map.as_slice()]));
+    let y = agent.q1_input(&agent.heightmaps(&[raised.as_slice()]));
+    assert_eq!(x.size(), vec![1, 1, 16, 16], "pooled by q1_downsample = 2");
+    assert!(x.mean(tch::Kind::Float).double_value(&[]).abs() < 1e-6);
+    assert!((&x - &y).abs().max().double_value(&[]) < 1e-5);
+    cfg.q1_centre_input = false;
+    let plain = Agent::new(&cfg, side, 8, Device::Cpu).unwrap();
+    let x = plain.q1_input(&plain.heightmaps(&[map.as_slice()]));
+    let y = plain.q1_input(&plain.heightmaps(&[raised.as_slice()]));
+    let shift = (&y - &x).mean(tch::Kind::Float).double_value(&[]);
+    assert!((shift - 0.02 * cfg.input_scale).abs() < 1e-4, "uncentred input moved by {shift}");
 }

@@ -176,3 +176,19 @@ fn weights_whose_filters_differ_from_the_saved_ones_are_refused() {
     tch::no_grad(|| assert!(rel_error(&other.forward(&x).unwrap(), &q2.forward(&x).unwrap()) <= 1e-6));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `stage_activity` reports every ReLU'd stage in order; with zero biases (as initialised) an
+/// empty input leaves every stage dead, and a structured one wakes some of each stage.
+#[test]
+fn q1_stage_activity_names_every_stage() {
+    tch::manual_seed(3);
+    let q1 = Q1Net::new(&small_q1(), Device::Cpu, ConvMode::Equivariant).unwrap();
+    let names = ["stem", "enc0", "enc1", "enc2", "enc3", "enc4", "dec4", "dec3", "dec2", "dec1", "head"];
+    let zero = q1.stage_activity(&Tensor::zeros([1, 1, 32, 32], (Kind::Float, Device::Cpu))).unwrap();
+    assert_eq!(zero.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>(), names);
+    assert!(zero.iter().all(|(_, f)| *f == 0.0), "{zero:?}");
+    let x = Tensor::randn([1, 1, 32, 32], (Kind::Float, Device::Cpu));
+    let act = q1.stage_activity(&x).unwrap();
+    assert!(act.iter().all(|(_, f)| (0.0..=1.0).contains(f)), "{act:?}");
+    assert!(act[0].1 > 0.2 && act[0].1 < 0.8, "a zero-mean input should wake about half the stem: {act:?}");
+}
