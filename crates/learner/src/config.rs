@@ -156,8 +156,9 @@ pub struct LearnerConfig {
     /// q1 sees each heightmap minus its mean. Why: heights are ≥ 0 and most of the view is
     /// above the floor (tray walls, objects), so a stem field whose filter sums below zero is
     /// negative almost everywhere and its ReLU passes nothing; with the `fast` stem's two
-    /// fields a quarter of initialisations started with q1 blind (a constant Q map for
-    /// hundreds of grasps, README "Dead q1 stems"). Centred, every filter sees both signs.
+    /// fields, 7 of 32 initialisations started with a stem under 10 % active, and some kept a
+    /// constant Q map for hundreds of grasps (README, "Dead units in the small q1"). Centred,
+    /// every filter sees both signs.
     #[serde(default)]
     pub q1_centre_input: bool,
     /// The initial weights of both output layers are multiplied by this.
@@ -195,11 +196,15 @@ impl LearnerConfig {
     pub fn fast() -> Self {
         LearnerConfig {
             preset: "fast".into(),
-            q1: Q1Config { rotations: 4, flip: true, fields: vec![2, 4, 8, 8], kernel: 3, head_channels: 0 },
+            // Four fields at full resolution, a 16-scalar head and a centred input: with two
+            // fields, a two-scalar head and raw heights, 14 of 32 initialisations had a stage
+            // of q1 under 10 % active and some trained for hundreds of grasps with a constant
+            // Q map; this way none of 32 (README, "Dead units in the small q1").
+            q1: Q1Config { rotations: 4, flip: true, fields: vec![4, 4, 8, 8], kernel: 3, head_channels: 16 },
             q1_downsample: 2,
             q2: Q2Config { rotations: 16, fields: vec![2, 4, 8, 8], first_kernel: 7, block_kernel: 5, crop: 32, primitives: 1 },
             input_scale: 20.0,
-            q1_centre_input: false,
+            q1_centre_input: true,
             // Zeroed output layers: both networks start at exactly Q = 0.5 on any input. With
             // small random heads the untrained q2 read anywhere from 0.15 to 0.97 on real crops
             // (saturated sigmoids, tiny gradients, failure targets near 1).

@@ -525,3 +525,25 @@ fn centred_q1_input_ignores_a_constant_offset() {
     let shift = (&y - &x).mean(tch::Kind::Float).double_value(&[]);
     assert!((shift - 0.02 * cfg.input_scale).abs() < 1e-4, "uncentred input moved by {shift}");
 }
+
+/// The `fast` q1 starts with every ReLU'd stage more than 5 % active on a simulated scene, for
+/// any seed: with two stem fields, a two-scalar head and raw heights, some initialisations
+/// started (and stayed, for hundreds of grasps) with a stage passing nothing on and a constant
+/// Q map.
+#[test]
+fn fast_q1_starts_with_no_dead_stage() {
+    use sim::GraspEnv;
+    let mut env = sim::BinPickingEnv::new(SimConfig::default()).unwrap();
+    env.reset(5).unwrap();
+    let side = env.view().pixels;
+    let border = env.view().action_border;
+    for seed in 0..8 {
+        tch::manual_seed(seed);
+        let agent = Agent::new(&LearnerConfig::fast(), side, border, Device::Cpu).unwrap();
+        let hm = agent.heightmaps(&[env.observe().heightmap.data.as_slice()]);
+        let activity = agent.q1.stage_activity(&agent.q1_input(&hm)).unwrap();
+        for (stage, active) in &activity {
+            assert!(*active > 0.05, "seed {seed}: q1 stage {stage} is only {active} active: {activity:?}");
+        }
+    }
+}
