@@ -9,9 +9,18 @@ use rand::SeedableRng;
 use sim::{Grid, SimConfig};
 use tch::{Device, Kind, Reduction, Tensor};
 
+/// libtorch's generator is global and the tests of this file run in parallel threads: every
+/// agent is built here, seeded, under one lock, so that another test's draws cannot fall
+/// between the seed and the weights (two `tiny` agents must be identical).
+fn seeded_agent(seed: i64, cfg: &LearnerConfig, side: usize, border: usize) -> learner::Result<Agent> {
+    static TORCH_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _guard = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    tch::manual_seed(seed);
+    Agent::new(cfg, side, border, Device::Cpu)
+}
+
 /// A small agent over `side`×`side` heightmaps, so that exact checks stay cheap.
 fn tiny(side: usize, border: usize, k: usize) -> Agent {
-    tch::manual_seed(3);
     let mut cfg = LearnerConfig::fast();
     cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3, head_channels: 0 };
     cfg.q1_downsample = 1;
@@ -22,7 +31,7 @@ fn tiny(side: usize, border: usize, k: usize) -> Agent {
     // Small random output layers: the fast preset zeroes them, which would make every Q exactly
     // 0.5; full-size ones saturate the sigmoids.
     cfg.head_init_scale = 0.05;
-    Agent::new(&cfg, side, border, Device::Cpu).unwrap()
+    seeded_agent(3, &cfg, side, border).unwrap()
 }
 
 fn random_map(side: usize, seed: u64) -> Vec<f32> {
@@ -290,14 +299,13 @@ fn selection_respects_the_mask_and_refuses_bad_input() {
 fn rotated_scene_rotates_q1_and_shifts_q2() {
     for (downsample, centre) in [(1, false), (2, false), (2, true)] {
         let side = 32;
-        tch::manual_seed(8);
         let mut cfg = LearnerConfig::fast();
         cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3, head_channels: 3 };
         cfg.q1_downsample = downsample;
         cfg.q1_centre_input = centre;
         cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1 };
         cfg.head_init_scale = 0.05; // zeroed heads would give constant maps, a check that cannot fail
-        let agent = Agent::new(&cfg, side, 8, Device::Cpu).unwrap();
+        let agent = seeded_agent(8, &cfg, side, 8).unwrap();
         let map = random_map(side, 6);
         let hm = agent.heightmaps(&[map.as_slice()]);
         let turned = hm.rot90(1, [2, 3]);
@@ -363,8 +371,7 @@ fn sgd_fits_a_fixed_batch() {
 /// reliably, so q2 is first taught one orientation.)
 #[test]
 fn q2_angle_shift_follows_the_grasp_angle_convention() {
-    tch::manual_seed(5);
-    let mut agent = Agent::new(&LearnerConfig::fast(), 128, 16, Device::Cpu).unwrap();
+    let mut agent = seeded_agent(5, &LearnerConfig::fast(), 128, 16).unwrap();
     let crop = agent.cfg.q2.crop;
     // A smooth elongated bump along direction φ (Gaussian, σ 6 px along, 2 px across): smooth,
     // so that its 45° turn is well represented on the pixel grid.
@@ -473,8 +480,7 @@ fn crops_minus_the_grasp_height_match_the_simulator() {
 /// angle, so the first policy is uniform and the first failure targets are not near 1.
 #[test]
 fn fast_preset_starts_at_one_half_everywhere() {
-    tch::manual_seed(11);
-    let agent = Agent::new(&LearnerConfig::fast(), 128, 16, Device::Cpu).unwrap();
+    let agent = seeded_agent(11, &LearnerConfig::fast(), 128, 16).unwrap();
     let map: Vec<f32> = random_map(128, 4).iter().map(|v| v * 3.0).collect();
     let hm = agent.heightmaps(&[map.as_slice()]);
     let q1 = agent.q1_map(&hm).unwrap();
@@ -492,13 +498,13 @@ fn q2_can_have_its_own_learning_rate() {
     let mut cfg = LearnerConfig::paper();
     cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3, head_channels: 0 };
     cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1 };
-    let same = Agent::new(&cfg, 32, 8, Device::Cpu).unwrap();
+    let same = seeded_agent(0, &cfg, 32, 8).unwrap();
     assert_eq!((same.opt1.lr, same.opt2.lr), (cfg.agent.lr, cfg.agent.lr));
     let cfg = cfg.with_overrides("[agent]\nlr = 1e-3\nq2_lr = 2e-4\n").unwrap();
-    let own = Agent::new(&cfg, 32, 8, Device::Cpu).unwrap();
+    let own = seeded_agent(0, &cfg, 32, 8).unwrap();
     assert_eq!((own.opt1.lr, own.opt2.lr), (1e-3, 2e-4));
     let bad = cfg.with_overrides("[agent]\nq2_lr = 0.0\n").unwrap();
-    let e = Agent::new(&bad, 32, 8, Device::Cpu).err().expect("q2_lr = 0 must be refused").to_string();
+    let e = seeded_agent(0, &bad, 32, 8).err().expect("q2_lr = 0 must be refused").to_string();
     assert!(e.contains("q2_lr"), "{e}");
 }
 
@@ -510,7 +516,7 @@ fn centred_q1_input_ignores_a_constant_offset() {
     let mut cfg = LearnerConfig::fast();
     cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3, head_channels: 3 };
     cfg.q1_centre_input = true;
-    let agent = Agent::new(&cfg, side, 8, Device::Cpu).unwrap();
+    let agent = seeded_agent(0, &cfg, side, 8).unwrap();
     let map = random_map(side, 3);
     let raised: Vec<f32> = map.iter().map(|h| h + 0.02).collect();
     let x = agent.q1_input(&agent.heightmaps(&[map.as_slice()]));
@@ -519,7 +525,7 @@ fn centred_q1_input_ignores_a_constant_offset() {
     assert!(x.mean(tch::Kind::Float).double_value(&[]).abs() < 1e-6);
     assert!((&x - &y).abs().max().double_value(&[]) < 1e-5);
     cfg.q1_centre_input = false;
-    let plain = Agent::new(&cfg, side, 8, Device::Cpu).unwrap();
+    let plain = seeded_agent(0, &cfg, side, 8).unwrap();
     let x = plain.q1_input(&plain.heightmaps(&[map.as_slice()]));
     let y = plain.q1_input(&plain.heightmaps(&[raised.as_slice()]));
     let shift = (&y - &x).mean(tch::Kind::Float).double_value(&[]);
@@ -538,8 +544,7 @@ fn fast_q1_starts_with_no_dead_stage() {
     let side = env.view().pixels;
     let border = env.view().action_border;
     for seed in 0..8 {
-        tch::manual_seed(seed);
-        let agent = Agent::new(&LearnerConfig::fast(), side, border, Device::Cpu).unwrap();
+        let agent = seeded_agent(seed, &LearnerConfig::fast(), side, border).unwrap();
         let hm = agent.heightmaps(&[env.observe().heightmap.data.as_slice()]);
         let activity = agent.q1.stage_activity(&agent.q1_input(&hm)).unwrap();
         for (stage, active) in &activity {
