@@ -204,8 +204,9 @@ pub struct Q1Config {
     pub kernel: usize,
     /// Scalar channels of the head's hidden layer (regular → trivial conv, ReLU, 1×1 to the
     /// two logits); 0 means `fields[0]`, as in the original (16). Why a key of its own: with
-    /// `fields[0]` = 2 the whole Q map hangs on two ReLU channels, which died (a constant map)
-    /// in some online runs and tie every pixel where both are off.
+    /// `fields[0]` = 2 the whole Q map hangs on two ReLU channels, which were under 10 %
+    /// active in 7 of 32 initialisations (a constant map) and tie every pixel where both are
+    /// off.
     #[serde(default)]
     pub head_channels: usize,
 }
@@ -293,7 +294,7 @@ impl Q1Net {
 
     /// The logits l1 − l0 behind `forward` (Q = sigmoid of them), for losses on logits.
     pub fn forward_logits(&self, heightmap: &Tensor) -> Result<Tensor> {
-        Ok(self.forward_traced(heightmap, &mut |_, _| {})?)
+        self.forward_traced(heightmap, &mut |_, _| {})
     }
 
     /// The fraction of positive activations after every ReLU'd stage (stem, encoder and

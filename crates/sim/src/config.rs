@@ -219,7 +219,7 @@ pub struct GripperConfig {
     pub z_rule: ZRule,
     /// Torsional friction of the finger pads, as the lever of a soft-finger contact, metres:
     /// each finger resists the held object's turning about the closing axis with up to
-    /// friction × normal force × this. Why: rapier has no spinning friction, and a flat pad
+    /// friction × `finger_force` (the grip's normal force) × this. Why: rapier has no spinning friction, and a flat pad
     /// touching a rounded hull meets it at a single point, so an object held off its centre
     /// of mass pivots freely between the fingers and swings out; a real rubber pad's contact
     /// patch resists that twist. 0 turns it off.

@@ -5,13 +5,17 @@ use sim::{BinPickingEnv, GraspEnv, SimConfig};
 
 pub type Res<T> = Result<T, Box<dyn std::error::Error>>;
 
-/// The `fast` learner config, with a learner TOML's overrides when a path (not "-") is given.
+/// The `fast` learner config, with a learner TOML's overrides when a path (not "-") is given;
+/// a run's own `config.toml` gives that run's learner config whole (so that networks saved
+/// under older defaults are rebuilt as they were trained).
 pub fn learner_config(path: Option<&String>) -> Res<LearnerConfig> {
     let cfg = LearnerConfig::fast();
-    Ok(match path.filter(|s| *s != "-") {
-        Some(p) => cfg.with_overrides(&std::fs::read_to_string(p)?)?,
-        None => cfg,
-    })
+    let Some(p) = path.filter(|s| *s != "-") else { return Ok(cfg) };
+    let text = std::fs::read_to_string(p)?;
+    if let Ok(run) = toml::from_str::<learner::train::RunConfig>(&text) {
+        return Ok(run.learner);
+    }
+    Ok(cfg.with_overrides(&text)?)
 }
 
 /// An agent for `env`'s default-scene view, one libtorch thread, with the saved q1 and q2 weights.
