@@ -95,14 +95,15 @@ pub fn train(args: &TrainArgs) -> Result<()> {
     let cfg = trainer.cfg.learner.train.clone();
     let run = trainer.run.clone();
     eprintln!(
-        "run {}: preset {}, {} grasps, seed {}, q1 {} / q2 {} parameters, device {:?}",
+        "run {}: preset {}, {} grasps, seed {}, q1 {} / q2 {} parameters, device {:?}, {:?} convolutions",
         run.display(),
         trainer.cfg.learner.preset,
         cfg.grasps,
         cfg.seed,
         trainer.agent.q1.num_params(),
         trainer.agent.q2.num_params(),
-        dev
+        dev,
+        trainer.cfg.learner.precision
     );
     let title = format!("{} preset, seed {}", trainer.cfg.learner.preset, cfg.seed);
     if trainer.grasps_done() == 0 && trainer.evals().is_empty() {
@@ -260,6 +261,7 @@ pub fn bench_train(args: &BenchTrainArgs, threads: usize) -> Result<()> {
         "preset": args.preset, "grasps": args.grasps, "threads": threads,
         "sim_ms": median(&sim_ms), "select_ms": median(&sel), "sgd_ms": median(&sgd), "total_ms": median(&tot),
         "q1_params": t.agent.q1.num_params(), "q2_params": t.agent.q2.num_params(),
+        "precision": t.cfg.learner.precision,
     });
     if args.json {
         println!("{j}");

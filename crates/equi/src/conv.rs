@@ -47,6 +47,30 @@ impl ConvSpec {
     }
 }
 
+/// The number format a convolution computes in. Parameters, gradients' accumulation in the
+/// optimiser and everything between convolutions stay f32; with `Bf16` the input and the
+/// dense filter are rounded to bfloat16 for the convolution itself and its output is returned
+/// as f32. On CPUs with AMX (Sapphire Rapids and later) oneDNN runs bf16 convolutions several
+/// times faster than f32 (2–8× on this project's layer shapes), at ~3 significant digits; the
+/// symmetry then holds to bf16 rounding, not to f32's.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Precision {
+    #[default]
+    F32,
+    Bf16,
+}
+
+impl Precision {
+    /// Whether this machine's CPU has AMX-BF16 tiles (the `amx_bf16` flag of /proc/cpuinfo),
+    /// where the bf16 speed-up was measured; elsewhere bf16 may be emulated, slower than f32.
+    pub fn cpu_has_native_bf16() -> bool {
+        std::fs::read_to_string("/proc/cpuinfo")
+            .map(|s| s.lines().any(|l| l.starts_with("flags") && l.split_whitespace().any(|f| f == "amx_bf16")))
+            .unwrap_or(false)
+    }
+}
+
 /// Whether a layer is built with a steerable basis or as a plain exported convolution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ConvMode {
@@ -112,6 +136,7 @@ pub struct R2Conv {
     out_type: FieldType,
     spec: ConvSpec,
     weights: Weights,
+    precision: Precision,
 }
 
 impl R2Conv {
@@ -143,7 +168,7 @@ impl R2Conv {
             },
             ConvMode::Equivariant => Self::steerable(path, name, in_type, out_type, spec)?,
         };
-        Ok(R2Conv { name: name.to_string(), in_type: in_type.clone(), out_type: out_type.clone(), spec, weights })
+        Ok(R2Conv { name: name.to_string(), in_type: in_type.clone(), out_type: out_type.clone(), spec, weights, precision: Precision::F32 })
     }
 
     fn steerable(path: &nn::Path, name: &str, in_type: &FieldType, out_type: &FieldType, spec: ConvSpec) -> Result<Weights> {
@@ -283,6 +308,14 @@ impl R2Conv {
         )
     }
 
+    /// The number format of the convolution itself (see [`Precision`]).
+    pub fn set_precision(&mut self, p: Precision) {
+        self.precision = p;
+    }
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
     /// Train mode expands filters on every call; eval mode caches them.
     pub fn set_training(&mut self, train: bool) {
         if let Weights::Steerable { training, cache, .. } = &mut self.weights {
@@ -396,9 +429,17 @@ impl R2Conv {
         x.expect_type(&self.in_type, &self.name)?;
         let s = self.spec;
         let run = |w: &Tensor, b: Option<&Tensor>| -> Result<Tensor> {
-            x.tensor
-                .f_conv2d(w, b, [s.stride as i64], [s.padding as i64], [s.dilation as i64], 1)
-                .map_err(|e| EquiError::Shape { layer: self.name.clone(), msg: e.to_string() })
+            let conv = |x: &Tensor, w: &Tensor, b: Option<&Tensor>| {
+                x.f_conv2d(w, b, [s.stride as i64], [s.padding as i64], [s.dilation as i64], 1)
+                    .map_err(|e| EquiError::Shape { layer: self.name.clone(), msg: e.to_string() })
+            };
+            match self.precision {
+                Precision::F32 => conv(&x.tensor, w, b),
+                Precision::Bf16 => {
+                    let bf = |t: &Tensor| t.to_kind(Kind::BFloat16);
+                    Ok(conv(&bf(&x.tensor), &bf(w), b.map(bf).as_ref())?.to_kind(Kind::Float))
+                }
+            }
         };
         let out = match &self.weights {
             Weights::Plain { weight, bias } => run(weight, bias.as_ref())?,

@@ -20,7 +20,7 @@ pub mod modules;
 pub mod repr;
 pub mod weights;
 
-pub use conv::{ConvMode, ConvSpec, PlainConv, R2Conv};
+pub use conv::{ConvMode, ConvSpec, PlainConv, Precision, R2Conv};
 pub use error::{EquiError, Result};
 pub use field::{FieldType, GTensor};
 pub use group::{Element, Group, GroupKind};

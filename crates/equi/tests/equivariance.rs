@@ -207,3 +207,34 @@ fn export_matches_and_eval_cache_is_consistent() {
     assert!(rel_err(&eval, &train) <= 1e-6);
     assert!(rel_err(&plain, &train) <= 1e-5);
 }
+
+/// A bf16 convolution computes the f32 one to bf16 rounding (a few parts in a thousand),
+/// returns f32, carries gradients to the f32 coefficients, and keeps the symmetry to that
+/// rounding; an f32 layer is untouched by the switch's existence.
+#[test]
+fn bf16_convolution_matches_f32_to_its_rounding() {
+    use equi::check::rel_error;
+    use equi::Precision;
+    let g = Group::cyclic(16).unwrap();
+    let reg = FieldType::regular(&g, 2).unwrap();
+    let triv = FieldType::trivial(&g, 1).unwrap();
+    tch::manual_seed(3);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let mut conv = R2Conv::new(&vs.root(), "conv", &triv, &reg, ConvSpec::same(5)).unwrap();
+    assert_eq!(conv.precision(), Precision::F32);
+    let x = Tensor::randn([3, 1, 16, 16], (Kind::Float, Device::Cpu));
+    let run = |c: &R2Conv| c.forward(&GTensor::new(x.shallow_clone(), &triv).unwrap()).unwrap().tensor;
+    let want = run(&conv);
+    conv.set_precision(Precision::Bf16);
+    let got = run(&conv);
+    assert_eq!(got.kind(), Kind::Float);
+    let err = rel_error(&got, &want);
+    assert!(err > 0.0 && err < 2e-2, "bf16 against f32: relative error {err:e}");
+    got.sum(Kind::Float).backward();
+    let grad = vs.trainable_variables().iter().map(|v| f64::try_from(v.grad().abs().sum(Kind::Float)).unwrap()).sum::<f64>();
+    assert!(grad.is_finite() && grad > 0.0, "no gradient through the bf16 convolution");
+    let sym = exact_equivariance_error(&triv, &reg, &x, &|t| Ok(conv.forward(&GTensor::new(t.shallow_clone(), &triv)?)?.tensor)).unwrap();
+    assert!(sym < 2e-2, "bf16 symmetry error {sym:e}");
+    conv.set_precision(Precision::F32);
+    assert_eq!(rel_error(&run(&conv), &want), 0.0);
+}

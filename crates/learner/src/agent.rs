@@ -94,6 +94,8 @@ impl Agent {
         }
         q1.set_training(true);
         q2.set_training(true);
+        q1.set_precision(cfg.precision);
+        q2.set_precision(cfg.precision);
         let a = &cfg.agent;
         let opt1 = Adam::new(q1.var_store(), a.lr, a.weight_decay, a.grad_clamp);
         let opt2 = Adam::new(q2.var_store(), a.q2_lr.unwrap_or(a.lr), a.weight_decay, a.grad_clamp);

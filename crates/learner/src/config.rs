@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{LearnError, Result};
 use crate::networks::{Q1Config, Q2Config};
+pub use equi::Precision;
 
 /// q1's target on failures (L1').
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -164,6 +165,10 @@ pub struct LearnerConfig {
     /// The initial weights of both output layers are multiplied by this.
     #[serde(default = "one")]
     pub head_init_scale: f64,
+    /// The number format of every convolution (`f32` or `bf16`; parameters and Adam stay
+    /// f32). A config without the key (runs saved before it existed) computes in f32.
+    #[serde(default)]
+    pub precision: Precision,
     #[serde(default)]
     pub agent: AgentConfig,
     #[serde(default)]
@@ -185,6 +190,7 @@ impl LearnerConfig {
             input_scale: 1.0,
             q1_centre_input: false,
             head_init_scale: 1.0,
+            precision: Precision::F32,
             agent: AgentConfig::default(),
             train: TrainConfig::default(),
         }
@@ -209,6 +215,7 @@ impl LearnerConfig {
             // small random heads the untrained q2 read anywhere from 0.15 to 0.97 on real crops
             // (saturated sigmoids, tiny gradients, failure targets near 1).
             head_init_scale: 0.0,
+            precision: Precision::F32,
             // Adam moves every parameter by about lr per step, so a network with ~1/100 of the
             // paper's parameters changes its function far less per step at the paper's 1e-4;
             // 1e-3 was measured to learn where 1e-4 stayed flat (README, "fast preset").

@@ -93,6 +93,17 @@ pub trait EquiNet {
     fn set_training(&mut self, train: bool) {
         self.convs_mut().into_iter().for_each(|c| c.set_training(train));
     }
+    /// The number format of every convolution but the output layer (listed last), which stays
+    /// f32: a bf16 result keeps ~3 significant digits, and at τ_test = 0.002 a Q value rounded
+    /// by 0.0015 moves its Boltzmann logit by ~0.75. The output layers are the cheapest anyway.
+    fn set_precision(&mut self, p: equi::Precision) {
+        let mut convs = self.convs_mut();
+        let out = convs.pop();
+        convs.into_iter().for_each(|c| c.set_precision(p));
+        if let Some(c) = out {
+            c.set_precision(equi::Precision::F32);
+        }
+    }
     fn num_params(&self) -> i64 {
         self.convs().iter().map(|c| c.num_params()).sum()
     }

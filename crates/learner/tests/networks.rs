@@ -192,3 +192,60 @@ fn q1_stage_activity_names_every_stage() {
     assert!(act.iter().all(|(_, f)| (0.0..=1.0).contains(f)), "{act:?}");
     assert!(act[0].1 > 0.2 && act[0].1 < 0.8, "a zero-mean input should wake about half the stem: {act:?}");
 }
+
+/// With `precision = bf16` every convolution but the output layer computes in bf16: both
+/// networks then track their f32 selves to bf16 rounding (percent level, not exactly), and
+/// still obey their symmetry to that level; back in f32 they are exactly as before.
+#[test]
+fn bf16_networks_track_f32_and_keep_f32_heads() {
+    use equi::Precision;
+    // The `fast` widths: the narrow test nets can start with dead stages (another test's
+    // draws may fall between a seed and the weights), whose constant output rounds to itself.
+    let fast = learner::LearnerConfig::fast();
+    tch::manual_seed(2);
+    let mut q1 = Q1Net::new(&fast.q1, Device::Cpu, ConvMode::Equivariant).unwrap();
+    let mut q2 = Q2Net::new(&fast.q2, Device::Cpu, ConvMode::Equivariant).unwrap();
+    let x1 = Tensor::rand([2, 1, 32, 32], (Kind::Float, Device::Cpu)) - 0.5;
+    let x2 = Tensor::rand([3, 1, 32, 32], (Kind::Float, Device::Cpu));
+    let (want1, want2) = tch::no_grad(|| (q1.forward_logits(&x1).unwrap(), q2.forward_logits(&x2).unwrap()));
+    q1.set_precision(Precision::Bf16);
+    q2.set_precision(Precision::Bf16);
+    for convs in [q1.convs(), q2.convs()] {
+        let (last, rest) = convs.split_last().unwrap();
+        assert_eq!(last.precision(), Precision::F32, "the output layer must stay f32");
+        assert!(rest.iter().all(|c| c.precision() == Precision::Bf16));
+    }
+    let (got1, got2) = tch::no_grad(|| (q1.forward_logits(&x1).unwrap(), q2.forward_logits(&x2).unwrap()));
+    assert_eq!(got1.kind(), Kind::Float);
+    let mut rounding = 0.0f64;
+    for (name, got, want) in [("q1", &got1, &want1), ("q2", &got2, &want2)] {
+        let err = rel_error(got, want);
+        assert!(err > 0.0 && err < 0.1, "{name} bf16 against f32: {err:e}");
+        rounding = rounding.max(err);
+    }
+    // The symmetry breaks only by rounding: a rotated input rounds to the rotated values and
+    // only the order of the sums differs, but an output near a rounding boundary can round
+    // either way and the difference grows through the layers. Measured over repeated runs:
+    // up to 2.5× the bf16-against-f32 error (8 % of the largest logit), against 1e-5 in f32
+    // (`q1_is_d4_equivariant_end_to_end`).
+    let d4 = Group::dihedral(4).unwrap();
+    let t = FieldType::trivial(&d4, 1).unwrap();
+    let sym = tch::no_grad(|| exact_equivariance_error(&t, &t, &x1, &|x| q1.forward(x)).unwrap());
+    assert!(sym <= 4.0 * rounding && sym < 0.2, "bf16 q1 symmetry error {sym:e} against its rounding {rounding:e}");
+    q1.set_precision(Precision::F32);
+    q2.set_precision(Precision::F32);
+    let (back1, back2) = tch::no_grad(|| (q1.forward_logits(&x1).unwrap(), q2.forward_logits(&x2).unwrap()));
+    assert_eq!(rel_error(&back1, &want1), 0.0);
+    assert_eq!(rel_error(&back2, &want2), 0.0);
+}
+
+/// Configs written before the key existed compute in f32.
+#[test]
+fn precision_defaults_to_f32_for_old_configs() {
+    let mut v = toml::Value::try_from(learner::LearnerConfig::fast()).unwrap();
+    v.as_table_mut().unwrap().remove("precision");
+    let old: learner::LearnerConfig = v.try_into().unwrap();
+    assert_eq!(old.precision, equi::Precision::F32);
+    let bad = learner::LearnerConfig::fast().with_overrides("precision = \"fp8\"\n");
+    assert!(bad.is_err_and(|e| e.to_string().contains("fp8")));
+}
