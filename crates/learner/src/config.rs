@@ -215,7 +215,10 @@ impl LearnerConfig {
             // small random heads the untrained q2 read anywhere from 0.15 to 0.97 on real crops
             // (saturated sigmoids, tiny gradients, failure targets near 1).
             head_init_scale: 0.0,
-            precision: Precision::F32,
+            // bf16 convolutions where the CPU has them natively (AMX): the same learning at
+            // a fraction of the SGD time (README, "bf16 convolutions"); elsewhere f32. A run
+            // records the choice in its config.toml, so it resumes and evaluates the same way.
+            precision: if Precision::cpu_has_native_bf16() { Precision::Bf16 } else { Precision::F32 },
             // Adam moves every parameter by about lr per step, so a network with ~1/100 of the
             // paper's parameters changes its function far less per step at the paper's 1e-4;
             // 1e-3 was measured to learn where 1e-4 stayed flat (README, "fast preset").
@@ -226,8 +229,14 @@ impl LearnerConfig {
             // holds no grasp worth teaching q1), and no failure prioritising (after each
             // failure it fills half of a batch of 8 with that failure's copies, so the few
             // early successes are drawn half as often).
+            // Two SGD steps per grasp: with bf16 they cost what one f32 step did, and q2, which
+            // only ever learns by supervision on its buffer, was still far from fitted after one
+            // step per grasp (held-out AUC 0.77 after 500 steps, 0.81 after 3000: `q2fit`);
+            // 0.65 ± 0.02 test success after 600 grasps against 0.51 ± 0.08 with one (README,
+            // "bf16 convolutions and two SGD steps per grasp").
             agent: AgentConfig {
                 lr: 1e-3,
+                sgd_steps_per_grasp: 2,
                 loss: LossKind::CrossEntropy,
                 boltzmann_region: BoltzmannRegion::Mask,
                 prioritise_failures: 0,
