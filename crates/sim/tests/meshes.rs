@@ -4,11 +4,27 @@ use sim::mesh::{load_dir, load_obj, paper_scale, MAX_AABB_VOLUME, MAX_SECOND_EDG
 use sim::{BinPickingEnv, GraspEnv, SimConfig};
 use std::path::{Path, PathBuf};
 
-fn temp_dir(name: &str) -> PathBuf {
+/// A fresh folder under the system's temp dir, removed again when the test ends (pass or fail).
+struct TempDir(PathBuf);
+
+impl std::ops::Deref for TempDir {
+    type Target = PathBuf;
+    fn deref(&self) -> &PathBuf {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn temp_dir(name: &str) -> TempDir {
     let d = std::env::temp_dir().join(format!("symgrasp-mesh-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    d
+    TempDir(d)
 }
 
 /// An axis-aligned box as OBJ text. Face indices are relative (negative), so several boxes
