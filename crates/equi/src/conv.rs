@@ -64,10 +64,14 @@ pub enum Precision {
 impl Precision {
     /// Whether this machine's CPU has AMX-BF16 tiles (the `amx_bf16` flag of /proc/cpuinfo),
     /// where the bf16 speed-up was measured; elsewhere bf16 may be emulated, slower than f32.
+    /// Read once per process: the `fast` preset asks every time it is built.
     pub fn cpu_has_native_bf16() -> bool {
-        std::fs::read_to_string("/proc/cpuinfo")
-            .map(|s| s.lines().any(|l| l.starts_with("flags") && l.split_whitespace().any(|f| f == "amx_bf16")))
-            .unwrap_or(false)
+        static AMX: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *AMX.get_or_init(|| {
+            std::fs::read_to_string("/proc/cpuinfo")
+                .map(|s| s.lines().any(|l| l.starts_with("flags") && l.split_whitespace().any(|f| f == "amx_bf16")))
+                .unwrap_or(false)
+        })
     }
 }
 

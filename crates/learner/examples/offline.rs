@@ -18,22 +18,8 @@ use rand::SeedableRng;
 use sim::{BinPickingEnv, GraspAction, GraspEnv, SimConfig};
 use tch::{Kind, Tensor};
 
-fn auc(scores: &[f32], labels: &[bool]) -> f64 {
-    let (mut num, mut den) = (0.0, 0.0);
-    for (i, &si) in scores.iter().enumerate() {
-        if !labels[i] {
-            continue;
-        }
-        for (j, &sj) in scores.iter().enumerate() {
-            if labels[j] {
-                continue;
-            }
-            den += 1.0;
-            num += if si > sj { 1.0 } else if si == sj { 0.5 } else { 0.0 };
-        }
-    }
-    num / f64::max(den, 1.0)
-}
+mod common;
+use common::auc;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let a: Vec<String> = std::env::args().collect();

@@ -6,26 +6,11 @@
 //!
 //! cargo run --release -p symgrasp-learner --example q2fit -- TRAIN_CKPTS HELD_CKPTS STEPS EVERY SEED [LEARNER_TOML]
 //! (checkpoint folders, comma-separated; HELD is capped at 1000 grasps, spread evenly)
-#[allow(dead_code)] // each example uses part of the shared set-up
 mod common;
 use common::*;
 use learner::replay::ReplayBuffer;
 use rand::SeedableRng;
-use tch::{Kind, Reduction, Tensor};
-
-fn auc(scores: &[f32], labels: &[bool]) -> f64 {
-    let mut idx: Vec<usize> = (0..scores.len()).collect();
-    idx.sort_by(|&a, &b| scores[a].partial_cmp(&scores[b]).unwrap());
-    let (mut rank_sum, mut pos) = (0.0, 0.0);
-    for (rank, &i) in idx.iter().enumerate() {
-        if labels[i] {
-            rank_sum += rank as f64 + 1.0;
-            pos += 1.0;
-        }
-    }
-    let neg = scores.len() as f64 - pos;
-    (rank_sum - pos * (pos + 1.0) / 2.0) / (pos * neg).max(1.0)
-}
+use tch::{Reduction, Tensor};
 
 fn main() -> Res<()> {
     let a: Vec<String> = std::env::args().collect();
@@ -72,7 +57,7 @@ fn main() -> Res<()> {
             ));
         }
     }
-    let stride = (hg.len() / 1000).max(1);
+    let stride = hg.len().div_ceil(1000).max(1);
     let hg: Vec<_> = hg.into_iter().step_by(stride).collect();
     let labels: Vec<bool> = hg.iter().map(|g| g.4 > 0.0).collect();
     println!(
@@ -142,7 +127,6 @@ fn main() -> Res<()> {
         loss.backward();
         agent.opt2.step();
         run += f64::try_from(&loss)?;
-        let _ = Kind::Float;
     }
     Ok(())
 }

@@ -1,11 +1,11 @@
 //! Development diagnostic: where an SGD step's time goes. On a batch of 8 simulated
 //! scenes (first observations of episodes 5–12), the median (7 runs after one warm-up) of each part the loss is made of: q1 forward
 //! and forward+backward, q2 forward+backward on the 8 grasp crops, q2 without gradients on the
-//! 80 crops of L1'' (k = 10), one crop and one map for selection, the action mask, the whole
+//! 80 crops of L1'' (k = 10), one crop and one map without gradients (in training mode, so
+//! with the filters expanded: selection caches them), the action mask, the whole
 //! loss and a whole SGD step.
 //!
 //! cargo run --release -p symgrasp-learner --example sgdparts -- THREADS [OBJECTS_DIR|-] [LEARNER_TOML]
-#[allow(dead_code)] // each example uses part of the shared set-up
 mod common;
 use common::*;
 use learner::replay::Sample;

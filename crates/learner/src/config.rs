@@ -216,7 +216,7 @@ impl LearnerConfig {
             // (saturated sigmoids, tiny gradients, failure targets near 1).
             head_init_scale: 0.0,
             // bf16 convolutions where the CPU has them natively (AMX): the same learning at
-            // a fraction of the SGD time (README, "bf16 convolutions"); elsewhere f32. A run
+            // a fraction of the SGD time (README, "bf16 convolutions and two SGD steps per grasp"); elsewhere f32. A run
             // records the choice in its config.toml, so it resumes and evaluates the same way.
             precision: if Precision::cpu_has_native_bf16() { Precision::Bf16 } else { Precision::F32 },
             // Adam moves every parameter by about lr per step, so a network with ~1/100 of the

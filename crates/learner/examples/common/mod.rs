@@ -1,4 +1,6 @@
 //! Set-up shared by the diagnostic examples that replay saved networks.
+// Each example uses part of it.
+#![allow(dead_code)]
 use learner::networks::EquiNet;
 use learner::{Agent, LearnerConfig};
 use sim::{BinPickingEnv, GraspEnv, SimConfig};
@@ -32,4 +34,24 @@ pub fn trained_agent(cfg: &LearnerConfig, env: &BinPickingEnv, q1: &str, q2: &st
 pub fn default_env(objects: Option<&String>) -> Res<BinPickingEnv> {
     let objects = objects.filter(|s| *s != "-").map(std::path::PathBuf::from);
     Ok(BinPickingEnv::new(SimConfig::default().with_objects(objects))?)
+}
+
+/// The area under the ROC curve of `scores` against `labels`: the chance that a random
+/// positive scores above a random negative, ties counting one half (a constant score reads
+/// 0.5; a pair with a NaN score counts 0, without a panic).
+pub fn auc(scores: &[f32], labels: &[bool]) -> f64 {
+    let (mut num, mut den) = (0.0, 0.0);
+    for (i, &si) in scores.iter().enumerate() {
+        if !labels[i] {
+            continue;
+        }
+        for (j, &sj) in scores.iter().enumerate() {
+            if labels[j] {
+                continue;
+            }
+            den += 1.0;
+            num += if si > sj { 1.0 } else if si == sj { 0.5 } else { 0.0 };
+        }
+    }
+    num / f64::max(den, 1.0)
 }
