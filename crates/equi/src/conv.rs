@@ -48,11 +48,13 @@ impl ConvSpec {
 }
 
 /// The number format a convolution computes in. Parameters, gradients' accumulation in the
-/// optimiser and everything between convolutions stay f32; with `Bf16` the input and the
-/// dense filter are rounded to bfloat16 for the convolution itself and its output is returned
-/// as f32. On CPUs with AMX (Sapphire Rapids and later) oneDNN runs bf16 convolutions several
-/// times faster than f32 (2–8× on this project's layer shapes), at ~3 significant digits; the
-/// symmetry then holds to bf16 rounding, not to f32's.
+/// optimiser and Adam stay f32; with `Bf16` the input and the dense filter are rounded to
+/// bfloat16 for the convolution and its output is bf16, so what runs between two bf16
+/// layers (ReLU, pooling, residual sums) is bf16 too; an `F32` layer takes any input back to
+/// f32, so a network whose output layer is `F32` returns f32. On CPUs with AMX (Sapphire
+/// Rapids and later) oneDNN runs bf16 convolutions several times faster than f32 (2–8× on
+/// this project's layer shapes), at ~3 significant digits; the symmetry then holds to bf16
+/// rounding, not to f32's.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Precision {
@@ -120,8 +122,8 @@ pub struct PlainConv {
 impl PlainConv {
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let s = self.spec;
-        Ok(x.f_conv2d(
-            &self.weight,
+        Ok(channels_last(x).f_conv2d(
+            &channels_last(&self.weight),
             self.bias.as_ref(),
             [s.stride as i64],
             [s.padding as i64],
@@ -129,6 +131,11 @@ impl PlainConv {
             1,
         )?)
     }
+}
+
+/// The same tensor laid out channels-last (NHWC strides, NCHW shape); no copy when it already is.
+fn channels_last(t: &Tensor) -> Tensor {
+    t.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
 }
 
 /// Number of random projections in a layer's `filter_probe`.
@@ -434,14 +441,20 @@ impl R2Conv {
         let s = self.spec;
         let run = |w: &Tensor, b: Option<&Tensor>| -> Result<Tensor> {
             let conv = |x: &Tensor, w: &Tensor, b: Option<&Tensor>| {
-                x.f_conv2d(w, b, [s.stride as i64], [s.padding as i64], [s.dilation as i64], 1)
+                // oneDNN runs channels-last convolutions 1.5× (f32) to 3.6× (bf16) faster here
+                // than NCHW ones, which it reorders on every call; the output stays channels-last,
+                // and so does everything pointwise after it, so only a network's input is copied.
+                let (x, w) = (channels_last(x), channels_last(w));
+                x.f_conv2d(&w, b, [s.stride as i64], [s.padding as i64], [s.dilation as i64], 1)
                     .map_err(|e| EquiError::Shape { layer: self.name.clone(), msg: e.to_string() })
             };
             match self.precision {
-                Precision::F32 => conv(&x.tensor, w, b),
+                Precision::F32 => conv(&x.tensor.to_kind(Kind::Float), w, b),
                 Precision::Bf16 => {
                     let bf = |t: &Tensor| t.to_kind(Kind::BFloat16);
-                    Ok(conv(&bf(&x.tensor), &bf(w), b.map(bf).as_ref())?.to_kind(Kind::Float))
+                    // The output stays bf16: the next layer would round it again anyway, and the
+                    // two casts around every convolution cost as much as a convolution itself.
+                    conv(&bf(&x.tensor), &bf(w), b.map(bf).as_ref())
                 }
             }
         };

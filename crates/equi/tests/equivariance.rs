@@ -209,7 +209,7 @@ fn export_matches_and_eval_cache_is_consistent() {
 }
 
 /// A bf16 convolution computes the f32 one to bf16 rounding (a few parts in a thousand),
-/// returns f32, carries gradients to the f32 coefficients, and keeps the symmetry to that
+/// returns bf16 (an f32 layer takes it back to f32), carries gradients to the f32 coefficients, and keeps the symmetry to that
 /// rounding; an f32 layer is untouched by the switch's existence.
 #[test]
 fn bf16_convolution_matches_f32_to_its_rounding() {
@@ -227,14 +227,21 @@ fn bf16_convolution_matches_f32_to_its_rounding() {
     let want = run(&conv);
     conv.set_precision(Precision::Bf16);
     let got = run(&conv);
-    assert_eq!(got.kind(), Kind::Float);
+    assert_eq!(got.kind(), Kind::BFloat16, "a bf16 layer hands bf16 on to the next one");
+    let got = got.to_kind(Kind::Float);
     let err = rel_error(&got, &want);
     assert!(err > 0.0 && err < 2e-2, "bf16 against f32: relative error {err:e}");
     got.sum(Kind::Float).backward();
     let grad = vs.trainable_variables().iter().map(|v| f64::try_from(v.grad().abs().sum(Kind::Float)).unwrap()).sum::<f64>();
     assert!(grad.is_finite() && grad > 0.0, "no gradient through the bf16 convolution");
-    let sym = exact_equivariance_error(&triv, &reg, &x, &|t| Ok(conv.forward(&GTensor::new(t.shallow_clone(), &triv)?)?.tensor)).unwrap();
+    let sym = exact_equivariance_error(&triv, &reg, &x, &|t| Ok(conv.forward(&GTensor::new(t.shallow_clone(), &triv)?)?.tensor.to_kind(Kind::Float))).unwrap();
     assert!(sym < 2e-2, "bf16 symmetry error {sym:e}");
     conv.set_precision(Precision::F32);
     assert_eq!(rel_error(&run(&conv), &want), 0.0);
+    // An f32 layer takes a bf16 input back to f32: the same result as the rounded input in f32.
+    let xb = x.to_kind(Kind::BFloat16);
+    let from_bf16 = conv.forward(&GTensor::new(xb.shallow_clone(), &triv).unwrap()).unwrap().tensor;
+    assert_eq!(from_bf16.kind(), Kind::Float);
+    let rounded = conv.forward(&GTensor::new(xb.to_kind(Kind::Float), &triv).unwrap()).unwrap().tensor;
+    assert_eq!(rel_error(&from_bf16, &rounded), 0.0);
 }
