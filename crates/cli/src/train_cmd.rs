@@ -181,7 +181,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     anyhow::ensure!(args.tau_raise >= 0.0 && args.tau_raise.is_finite(), "--tau-raise must be a finite number ≥ 0");
     let cfg_path = args.run.join("config.toml");
     let text = std::fs::read_to_string(&cfg_path).with_context(|| format!("{}: not a run folder", args.run.display()))?;
-    let mut cfg: RunConfig = toml::from_str(&text).with_context(|| format!("{}: invalid", cfg_path.display()))?;
+    let mut cfg = RunConfig::from_toml(&text).map_err(|e| anyhow::anyhow!("{}: invalid: {e}", cfg_path.display()))?;
     if let Some(d) = &args.objects {
         anyhow::ensure!(d.is_dir(), "--objects {}: not a folder", d.display());
         cfg.sim = cfg.sim.with_objects(Some(d.clone()));

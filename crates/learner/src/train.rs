@@ -31,6 +31,23 @@ pub struct RunConfig {
     pub sim: SimConfig,
 }
 
+impl RunConfig {
+    /// A run's `config.toml`, read so that it resumes and evaluates as it was trained: a key
+    /// added later with a default that differs from what the run used is filled with the old
+    /// value. Runs written before pad torsion existed (stop 14) had none, and its default is
+    /// 3 mm since stop 16.
+    pub fn from_toml(text: &str) -> std::result::Result<RunConfig, String> {
+        let mut v: toml::Value = toml::from_str(text).map_err(|e| e.to_string())?;
+        if let Some(sim) = v.get_mut("sim").and_then(|s| s.as_table_mut()) {
+            let gripper = sim.entry("gripper").or_insert_with(|| toml::Value::Table(Default::default()));
+            if let Some(g) = gripper.as_table_mut() {
+                g.entry("pad_torsion_radius").or_insert(toml::Value::Float(0.0));
+            }
+        }
+        v.try_into().map_err(|e: toml::de::Error| e.to_string())
+    }
+}
+
 /// One evaluation point of the learning curve.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EvalPoint {
@@ -164,7 +181,7 @@ impl Trainer {
     pub fn resume(run: &Path, device: Device) -> Result<Trainer> {
         let cfg_path = run.join("config.toml");
         let text = std::fs::read_to_string(&cfg_path).map_err(|e| run_err(&cfg_path, e))?;
-        let cfg: RunConfig = toml::from_str(&text).map_err(|e| run_err(&cfg_path, e))?;
+        let cfg = RunConfig::from_toml(&text).map_err(|e| run_err(&cfg_path, e))?;
         let mut ck = run.join("checkpoint");
         if !ck.join("state.json").exists() && run.join("checkpoint.old/state.json").exists() {
             ck = run.join("checkpoint.old"); // a crash between the two renames of a checkpoint

@@ -198,3 +198,21 @@ fn refused_configs_leave_no_run_folder() {
         assert!(!d.exists(), "{name}: a refused run left {}", d.display());
     }
 }
+
+/// A run keeps the simulator it was trained in: a `config.toml` written before pad torsion
+/// existed reads 0 (off), one that names it keeps its value, while a new run gets the 3-mm
+/// default; a config that is not TOML is refused with the parser's reason.
+#[test]
+fn run_configs_written_before_pad_torsion_resume_without_it() {
+    let fresh = RunConfig { learner: LearnerConfig::fast(), sim: SimConfig::default() };
+    assert_eq!(fresh.sim.gripper.pad_torsion_radius, 0.003);
+    let text = toml::to_string(&fresh).unwrap();
+    assert_eq!(RunConfig::from_toml(&text).unwrap(), fresh);
+    let old: String = text.lines().filter(|l| !l.starts_with("pad_torsion_radius")).map(|l| format!("{l}\n")).collect();
+    assert_ne!(old, text, "the key was written");
+    let read = RunConfig::from_toml(&old).unwrap();
+    assert_eq!(read.sim.gripper.pad_torsion_radius, 0.0);
+    assert_eq!(RunConfig { sim: SimConfig { gripper: sim::config::GripperConfig { pad_torsion_radius: 0.003, ..read.sim.gripper.clone() }, ..read.sim.clone() }, ..read }, fresh);
+    let err = RunConfig::from_toml("[learner\n").unwrap_err();
+    assert!(err.contains("line 1"), "{err}");
+}

@@ -222,7 +222,9 @@ pub struct GripperConfig {
     /// friction × `finger_force` (the grip's normal force) × this. Why: rapier has no spinning friction, and a flat pad
     /// touching a rounded hull meets it at a single point, so an object held off its centre
     /// of mass pivots freely between the fingers and swings out; a real rubber pad's contact
-    /// patch resists that twist. 0 turns it off.
+    /// patch resists that twist. 0 turns it off. Default 3 mm since stop 16 (a uniformly
+    /// pressed 1-cm square pad's lever is 3.8 mm): the learner then trains to 0.665 training
+    /// success over grasps 451–600 against 0.553 without it (README, "Pad torsion").
     pub pad_torsion_radius: f32,
 }
 
@@ -245,7 +247,7 @@ impl Default for GripperConfig {
             hold_s: 0.25,
             success_rise: 0.1,
             z_rule: ZRule::Patch { half: 2, offset: 0.03, min: 0.004 },
-            pad_torsion_radius: 0.0,
+            pad_torsion_radius: 0.003,
         }
     }
 }

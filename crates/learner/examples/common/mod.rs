@@ -14,7 +14,7 @@ pub fn learner_config(path: Option<&String>) -> Res<LearnerConfig> {
     let cfg = LearnerConfig::fast();
     let Some(p) = path.filter(|s| *s != "-") else { return Ok(cfg) };
     let text = std::fs::read_to_string(p)?;
-    if let Ok(run) = toml::from_str::<learner::train::RunConfig>(&text) {
+    if let Ok(run) = learner::train::RunConfig::from_toml(&text) {
         return Ok(run.learner);
     }
     Ok(cfg.with_overrides(&text)?)
