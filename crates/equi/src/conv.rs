@@ -122,8 +122,8 @@ pub struct PlainConv {
 impl PlainConv {
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let s = self.spec;
-        Ok(channels_last(x).f_conv2d(
-            &channels_last(&self.weight),
+        Ok(x.f_conv2d(
+            &self.weight,
             self.bias.as_ref(),
             [s.stride as i64],
             [s.padding as i64],
@@ -133,7 +133,7 @@ impl PlainConv {
     }
 }
 
-/// The same tensor laid out channels-last (NHWC strides, NCHW shape); no copy when it already is.
+/// The same 4-d tensor laid out channels-last (NHWC strides, NCHW shape); no copy when it already is.
 fn channels_last(t: &Tensor) -> Tensor {
     t.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
 }
@@ -441,20 +441,22 @@ impl R2Conv {
         let s = self.spec;
         let run = |w: &Tensor, b: Option<&Tensor>| -> Result<Tensor> {
             let conv = |x: &Tensor, w: &Tensor, b: Option<&Tensor>| {
-                // oneDNN runs channels-last convolutions 1.5× (f32) to 3.6× (bf16) faster here
-                // than NCHW ones, which it reorders on every call; the output stays channels-last,
-                // and so does everything pointwise after it, so only a network's input is copied.
-                let (x, w) = (channels_last(x), channels_last(w));
-                x.f_conv2d(&w, b, [s.stride as i64], [s.padding as i64], [s.dilation as i64], 1)
+                x.f_conv2d(w, b, [s.stride as i64], [s.padding as i64], [s.dilation as i64], 1)
                     .map_err(|e| EquiError::Shape { layer: self.name.clone(), msg: e.to_string() })
             };
             match self.precision {
                 Precision::F32 => conv(&x.tensor.to_kind(Kind::Float), w, b),
                 Precision::Bf16 => {
-                    let bf = |t: &Tensor| t.to_kind(Kind::BFloat16);
-                    // The output stays bf16: the next layer would round it again anyway, and the
-                    // two casts around every convolution cost as much as a convolution itself.
-                    conv(&bf(&x.tensor), &bf(w), b.map(bf).as_ref())
+                    // oneDNN runs these bf16 convolutions 3.6× faster channels-last than on NCHW
+                    // tensors, which it reorders on every call; the output stays channels-last,
+                    // and so does everything pointwise after it, so only a network's input is
+                    // copied. (f32 stays NCHW: channels-last is 1.5× faster there too, but its
+                    // other summation order took the paper q2's exact equivariance error from
+                    // 6e-6 to 2.7e-5, over the library's 1e-5.) The output stays bf16: the next
+                    // layer would round it again anyway, and the two casts around every
+                    // convolution cost as much as a convolution itself.
+                    let bf = |t: &Tensor| channels_last(&t.to_kind(Kind::BFloat16));
+                    conv(&bf(&x.tensor), &bf(w), b.map(|b| b.to_kind(Kind::BFloat16)).as_ref())
                 }
             }
         };
