@@ -209,8 +209,9 @@ fn export_matches_and_eval_cache_is_consistent() {
 }
 
 /// A bf16 convolution computes the f32 one to bf16 rounding (a few parts in a thousand),
-/// returns bf16 (an f32 layer takes it back to f32), carries gradients to the f32 coefficients, and keeps the symmetry to that
-/// rounding; an f32 layer is untouched by the switch's existence.
+/// returns bf16 (an f32 layer takes it back to f32), carries gradients to the f32
+/// coefficients, and keeps the symmetry to that rounding; an f32 layer is untouched by the
+/// switch's existence.
 #[test]
 fn bf16_convolution_matches_f32_to_its_rounding() {
     use equi::check::rel_error;
