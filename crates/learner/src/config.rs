@@ -202,13 +202,16 @@ impl LearnerConfig {
     pub fn fast() -> Self {
         LearnerConfig {
             preset: "fast".into(),
-            // Four fields at full resolution, a 16-scalar head and a centred input: with two
-            // fields, a two-scalar head and raw heights, 14 of 32 initialisations had a stage
-            // of q1 under 10 % active and some trained for hundreds of grasps with a constant
-            // Q map; this way none of 32 (README, "Dead units in the small q1").
-            q1: Q1Config { rotations: 4, flip: true, fields: vec![4, 4, 8, 8], kernel: 3, head_channels: 16 },
+            // Half the paper's fields in both networks (q1 [8, 16, 32, 64] with the paper's
+            // 16-scalar head, on the heightmap pooled to 64×64; q2 [4, 8, 16, 32]): a quarter
+            // of the paper's channels, 1.5 M and 0.27 M parameters. Against the stop-16 size
+            // (q1 [4, 4, 8, 8], q2 [2, 4, 8, 8], ~1/40 of these parameters) it tested
+            // better on every one of 4 seeds after 600 grasps (README, "Medium networks").
+            // A centred input keeps every stage of q1 awake at initialisation (README, "Dead
+            // units in the small q1").
+            q1: Q1Config { rotations: 4, flip: true, fields: vec![8, 16, 32, 64], kernel: 3, head_channels: 16 },
             q1_downsample: 2,
-            q2: Q2Config { rotations: 16, fields: vec![2, 4, 8, 8], first_kernel: 7, block_kernel: 5, crop: 32, primitives: 1 },
+            q2: Q2Config { rotations: 16, fields: vec![4, 8, 16, 32], first_kernel: 7, block_kernel: 5, crop: 32, primitives: 1 },
             input_scale: 20.0,
             q1_centre_input: true,
             // Zeroed output layers: both networks start at exactly Q = 0.5 on any input. With
@@ -219,24 +222,18 @@ impl LearnerConfig {
             // a fraction of the SGD time (README, "bf16 convolutions and two SGD steps per grasp"); elsewhere f32. A run
             // records the choice in its config.toml, so it resumes and evaluates the same way.
             precision: if Precision::cpu_has_native_bf16() { Precision::Bf16 } else { Precision::F32 },
-            // Adam moves every parameter by about lr per step, so a network with ~1/100 of the
-            // paper's parameters changes its function far less per step at the paper's 1e-4;
-            // 1e-3 was measured to learn where 1e-4 stayed flat (README, "fast preset").
+            // Adam moves every parameter by about lr per step, so a smaller network changes its
+            // function less per step at the same rate: the paper's 1e-4 suits its 7 M
+            // parameters, 1e-3 suited the ~83 k of the stop-16 `fast`, 3e-4 these 1.8 M.
             // Three of the paper's agent settings differ, measured on GraspNet-1B over 4 seeds
             // (README, "Training"): cross-entropy on the logits instead of Huber on Q (whose
-            // gradient vanishes once q2 saturates at GraspNet's ~15 % early success rate),
-            // L1'' drawn over the action mask instead of the whole region (the empty floor
-            // holds no grasp worth teaching q1), and no failure prioritising (after each
-            // failure it fills half of a batch of 8 with that failure's copies, so the few
-            // early successes are drawn half as often).
-            // Two SGD steps per grasp: with bf16 they cost what one f32 step did, and q2, which
-            // only ever learns by supervision on its buffer, was still far from fitted after one
-            // step per grasp (held-out AUC 0.77 after 500 steps, 0.81 after 3000: `q2fit`);
-            // 0.65 ± 0.02 test success after 600 grasps against 0.51 ± 0.08 with one (README,
-            // "bf16 convolutions and two SGD steps per grasp").
+            // gradient vanishes once a Q value saturates: the `paper` preset's q1 read 1.0 at
+            // every pixel it chose from its 22nd grasp to its 67th, where it was stopped, at seed 1), L1'' drawn over the action mask instead of
+            // the whole region (the empty floor holds no grasp worth teaching q1), and no
+            // failure prioritising (after each failure it fills half of a batch of 8 with that
+            // failure's copies, so the few early successes are drawn half as often).
             agent: AgentConfig {
-                lr: 1e-3,
-                sgd_steps_per_grasp: 2,
+                lr: 3e-4,
                 loss: LossKind::CrossEntropy,
                 boltzmann_region: BoltzmannRegion::Mask,
                 prioritise_failures: 0,
