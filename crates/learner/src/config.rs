@@ -228,10 +228,11 @@ impl LearnerConfig {
             // Three of the paper's agent settings differ, measured on GraspNet-1B over 4 seeds
             // (README, "Training"): cross-entropy on the logits instead of Huber on Q (whose
             // gradient vanishes once a Q value saturates: the `paper` preset's q1 read 1.0 at
-            // every pixel it chose from its 22nd grasp to its 67th, where it was stopped, at seed 1), L1'' drawn over the action mask instead of
-            // the whole region (the empty floor holds no grasp worth teaching q1), and no
-            // failure prioritising (after each failure it fills half of a batch of 8 with that
-            // failure's copies, so the few early successes are drawn half as often).
+            // every pixel it chose from its 22nd grasp to its 67th, where it was stopped, at
+            // seed 1), L1'' drawn over the action mask instead of the whole region (the empty
+            // floor holds no grasp worth teaching q1), and no failure prioritising (after each
+            // failure it fills half of a batch of 8 with that failure's copies, so the few
+            // early successes are drawn half as often).
             agent: AgentConfig {
                 lr: 3e-4,
                 loss: LossKind::CrossEntropy,
