@@ -167,6 +167,10 @@ pub struct EvalArgs {
     /// back to τ_test after a success (the paper used τ_train = 0.01; 0 = off)
     #[arg(long, default_value_t = 0.0)]
     pub tau_raise: f64,
+    /// pixels q2 rates per choice (`agent.rerank_pixels`; default: the run's setting; 0 or 1:
+    /// the paper's sequential choice)
+    #[arg(long)]
+    pub rerank: Option<usize>,
     /// folder of *.obj meshes (default: the run's own objects)
     #[arg(long)]
     pub objects: Option<PathBuf>,
@@ -185,6 +189,9 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     if let Some(d) = &args.objects {
         anyhow::ensure!(d.is_dir(), "--objects {}: not a folder", d.display());
         cfg.sim = cfg.sim.with_objects(Some(d.clone()));
+    }
+    if let Some(k) = args.rerank {
+        cfg.learner.agent.rerank_pixels = k;
     }
     let view = cfg.sim.view;
     let mut agent = Agent::new(&cfg.learner, view.pixels, view.action_border, device(&args.device)?)?.with_sim_rules(&cfg.sim)?;

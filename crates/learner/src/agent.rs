@@ -308,24 +308,64 @@ impl Agent {
             }
         };
         let logits: Vec<f64> = candidates.iter().map(|&(r, c)| q1[r * n + c] as f64 / tau).collect();
-        let mut pick = candidates[draw(rng, &logits)];
-        if self.cfg.agent.crop_check {
-            for _ in 0..10 {
-                if Self::crop_has_object(heightmap, n, pick.0, pick.1) {
-                    break;
+        let picks = if self.cfg.agent.rerank_pixels > 1 {
+            self.rerank_candidates(heightmap, candidates, &logits, rng)
+        } else {
+            let mut pick = candidates[draw(rng, &logits)];
+            if self.cfg.agent.crop_check {
+                for _ in 0..10 {
+                    if Self::crop_has_object(heightmap, n, pick.0, pick.1) {
+                        break;
+                    }
+                    pick = candidates[draw(rng, &logits)];
                 }
-                pick = candidates[draw(rng, &logits)];
             }
-        }
+            vec![pick]
+        };
         let q2 = tch::no_grad(|| -> Result<Vec<f32>> {
-            let crop = self.crops(&hm, &[(0, pick.0, pick.1)]);
+            let px: Vec<(usize, usize, usize)> = picks.iter().map(|&(r, c)| (0, r, c)).collect();
+            let crop = self.crops(&hm, &px);
             let v = self.q2_values(&crop)?.view([-1]).to_kind(Kind::Float).to_device(Device::Cpu);
             Ok(Vec::<f32>::try_from(&v).map_err(LearnError::Torch)?)
         });
         self.set_eval(false);
         let q2 = q2?;
-        let angle = draw(rng, &q2.iter().map(|v| *v as f64 / tau).collect::<Vec<_>>());
+        // One draw over every (pixel, angle) pair rated: with one pixel, q2's angle draw.
+        let j = draw(rng, &q2.iter().map(|v| *v as f64 / tau).collect::<Vec<_>>());
+        let (pick, angle) = (picks[j / angles], j % angles);
+        let q2 = q2[(j / angles) * angles..(j / angles + 1) * angles].to_vec();
         Ok(Choice { row: pick.0, col: pick.1, angle, q1: q1[pick.0 * n + pick.1], q2, random: false })
+    }
+
+    /// `rerank_pixels` distinct pixels drawn without replacement from the Boltzmann policy
+    /// of q1 (the largest Gumbel-perturbed logits: the order of successive draws), skipping,
+    /// with the crop check, pixels whose crop has almost nothing in its centre; the first
+    /// drawn when none passes within the first 10 + `rerank_pixels` draws.
+    fn rerank_candidates<R: Rng>(&self, heightmap: &[f32], candidates: &[(usize, usize)], logits: &[f64], rng: &mut R) -> Vec<(usize, usize)> {
+        let want = self.cfg.agent.rerank_pixels.min(candidates.len());
+        let mut keys: Vec<(f64, usize)> = logits
+            .iter()
+            .enumerate()
+            .map(|(i, l)| {
+                let u: f64 = rng.random::<f64>().max(1e-300);
+                (l - (-u.ln()).ln(), i)
+            })
+            .collect();
+        keys.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let mut picks = Vec::with_capacity(want);
+        for &(_, i) in keys.iter().take(want + 10) {
+            let (r, c) = candidates[i];
+            if !self.cfg.agent.crop_check || Self::crop_has_object(heightmap, self.side, r, c) {
+                picks.push((r, c));
+                if picks.len() == want {
+                    break;
+                }
+            }
+        }
+        if picks.is_empty() {
+            picks.push(candidates[keys[0].1]);
+        }
+        picks
     }
 
     /// The loss of a batch (with gradients attached) and its terms.

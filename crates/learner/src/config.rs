@@ -94,6 +94,14 @@ pub struct AgentConfig {
     pub q2_input: Q2Input,
     /// Redraw a pixel (≤ 10 times) whose crop has almost nothing in its centre.
     pub crop_check: bool,
+    /// Pixels q2 rates per non-random choice: this many distinct pixels are drawn from the
+    /// Boltzmann policy of q1, q2 rates each at every angle, and the (pixel, angle) pair is
+    /// drawn from the Boltzmann policy of those q2 values at the same temperature. 0 or 1:
+    /// the paper's sequential choice (q1's draw, then q2's angle there). Why: q1 only
+    /// approximates max over angles of q2 (L1' and L1'' distil it), on a coarser map; q2 is
+    /// the critic trained on the executed grasps, so rating the few best pixels with it is a
+    /// closer maximiser of the learned Q at a few crops' cost.
+    pub rerank_pixels: usize,
 }
 
 impl Default for AgentConfig {
@@ -122,6 +130,7 @@ impl Default for AgentConfig {
             boltzmann_region: BoltzmannRegion::Action,
             q2_input: Q2Input::MinusZ,
             crop_check: true,
+            rerank_pixels: 0,
         }
     }
 }

@@ -552,3 +552,55 @@ fn fast_q1_starts_with_no_dead_stage() {
         }
     }
 }
+
+/// With `rerank_pixels` = k, a non-random choice at a vanishing temperature is q2's best
+/// (pixel, angle) among q1's k best mask pixels (which need not hold q1's best pixel's best
+/// angle); with 0 it is q1's best pixel and q2's best angle there. Both by hand from the maps.
+#[test]
+fn reranking_picks_q2s_best_among_q1s_best_pixels() {
+    let side = 32;
+    let mut cfg = tiny(side, 8, 0).cfg.clone();
+    cfg.precision = learner::config::Precision::F32;
+    cfg.agent.crop_check = false;
+    let map = random_map(side, 4);
+    let mut mask = Grid::filled(side, side, false);
+    let pixels = [(9, 9), (10, 16), (12, 20), (15, 11), (18, 18), (20, 14), (22, 22), (16, 9)];
+    for &p in &pixels {
+        mask[p] = true;
+    }
+    let probe = seeded_agent(3, &cfg, side, 8).unwrap();
+    let hm = probe.heightmaps(&[&map]);
+    let q1 = values(&probe.q1_map(&hm).unwrap().view([-1]));
+    let mut by_q1: Vec<(usize, usize)> = pixels.to_vec();
+    by_q1.sort_by(|a, b| q1[b.0 * side + b.1].total_cmp(&q1[a.0 * side + a.1]));
+    let px: Vec<(usize, usize, usize)> = by_q1.iter().map(|&(r, c)| (0, r, c)).collect();
+    let q2 = values(&probe.q2_values(&probe.crops(&hm, &px)).unwrap()); // (8 pixels × 8 angles)
+    let best_among = |k: usize| -> ((usize, usize), usize) {
+        let j = (0..k * 8).max_by(|&a, &b| q2[a].total_cmp(&q2[b])).unwrap();
+        (by_q1[j / 8], j % 8)
+    };
+    let mut chosen = vec![];
+    for k in [0, 3, 8] {
+        cfg.agent.rerank_pixels = k;
+        let mut agent = seeded_agent(3, &cfg, side, 8).unwrap();
+        let mut rng = rand::rngs::StdRng::seed_from_u64(k as u64);
+        let ch = agent.select(&map, &mask, 1e-7, false, &mut rng).unwrap();
+        let (want_px, want_angle) = best_among(k.max(1));
+        assert_eq!(((ch.row, ch.col), ch.angle), (want_px, want_angle), "rerank_pixels = {k}");
+        let at = by_q1.iter().position(|&p| p == want_px).unwrap();
+        for (a, v) in ch.q2.iter().enumerate() {
+            assert!((*v as f64 - q2[at * 8 + a]).abs() < 1e-4, "rerank_pixels = {k}: q2 of the chosen pixel");
+        }
+        chosen.push(ch);
+    }
+    // The hand-made scene is only a test if reranking changes the choice somewhere.
+    assert!(chosen.windows(2).any(|w| (w[0].row, w[0].col, w[0].angle) != (w[1].row, w[1].col, w[1].angle)), "reranking never changed the choice: {chosen:?}");
+    // At a working temperature every draw stays on the mask.
+    cfg.agent.rerank_pixels = 4;
+    let mut agent = seeded_agent(3, &cfg, side, 8).unwrap();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+    for _ in 0..20 {
+        let ch = agent.select(&map, &mask, 0.01, false, &mut rng).unwrap();
+        assert!(mask[(ch.row, ch.col)]);
+    }
+}
