@@ -279,6 +279,11 @@ impl LearnerConfig {
         if a.batch == 0 || a.buffer == 0 || !(a.lr > 0.0) || a.q2_lr.is_some_and(|l| !(l > 0.0)) {
             return bad("agent: batch, buffer, lr and q2_lr must be > 0".into());
         }
+        // Every choice runs q2 on this many crops at once; past a few hundred that is seconds
+        // and gigabytes per grasp, never a useful policy.
+        if a.rerank_pixels > 256 {
+            return bad(format!("agent.rerank_pixels {} must be at most 256 (0 or 1: the paper's sequential choice)", a.rerank_pixels));
+        }
         if self.q1_downsample == 0 || heightmap_side % (self.q1_downsample << (self.q1.fields.len())) != 0 {
             return bad(format!(
                 "q1: the {heightmap_side}-px heightmap / downsample {} must be divisible by 2^{}",

@@ -603,4 +603,7 @@ fn reranking_picks_q2s_best_among_q1s_best_pixels() {
         let ch = agent.select(&map, &mask, 0.01, false, &mut rng).unwrap();
         assert!(mask[(ch.row, ch.col)]);
     }
+    cfg.agent.rerank_pixels = 10_000;
+    let err = seeded_agent(3, &cfg, side, 8).err().expect("10 000 crops per choice must be refused").to_string();
+    assert!(err.contains("rerank_pixels"), "{err}");
 }
