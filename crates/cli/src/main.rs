@@ -59,6 +59,9 @@ enum SimCmd {
     Render(sim_cmd::RenderArgs),
     /// Run the scripted grasper: success rate and time per attempt
     Heuristic(sim_cmd::HeuristicArgs),
+    /// Run the lookahead grasper (previews candidates on copies of the scene): the ceiling
+    /// a policy over the learner's actions can reach, by objects left in the tray
+    Oracle(sim_cmd::OracleArgs),
 }
 
 #[derive(Subcommand)]
@@ -90,6 +93,7 @@ fn main() -> Result<()> {
         Cmd::Equi { cmd: EquiCmd::Check { json } } => equi_check::run(json),
         Cmd::Sim { cmd: SimCmd::Render(args) } => sim_cmd::render(&args),
         Cmd::Sim { cmd: SimCmd::Heuristic(args) } => sim_cmd::heuristic(&args),
+        Cmd::Sim { cmd: SimCmd::Oracle(args) } => sim_cmd::oracle(&args),
         Cmd::Train(args) => train_cmd::train(&args),
         Cmd::Eval(args) => train_cmd::eval(&args),
         Cmd::Bench { cmd: BenchCmd::Train(args) } => train_cmd::bench_train(&args, t),

@@ -5,7 +5,7 @@ use clap::Args;
 use std::path::{Path, PathBuf};
 
 use sim::heuristic::{median, run_heuristic};
-use sim::{BinPickingEnv, GraspEnv, Heuristic, SimConfig};
+use sim::{BinPickingEnv, GraspEnv, Heuristic, Oracle, SimConfig};
 
 use crate::images::{colorize, id_colors, write_rgb};
 
@@ -44,6 +44,24 @@ pub struct HeuristicArgs {
     pub scene: SceneArgs,
     #[arg(long, default_value_t = 200)]
     pub attempts: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct OracleArgs {
+    /// the first episode's seed (episodes seed, seed+1, …)
+    #[command(flatten)]
+    pub scene: SceneArgs,
+    /// whole episodes to run
+    #[arg(long, default_value_t = 20)]
+    pub episodes: usize,
+    /// candidate grasps previewed per attempt at most
+    #[arg(long, default_value_t = 32)]
+    pub candidates: usize,
+    /// yaws of the random candidates (iπ/angles; the learner's q2 has 8)
+    #[arg(long, default_value_t = 8)]
+    pub angles: usize,
     #[arg(long)]
     pub json: bool,
 }
@@ -139,6 +157,46 @@ pub fn heuristic(args: &HeuristicArgs) -> Result<()> {
         );
         for (k, s, n) in &run.per_object {
             println!("  {k:<16} {s:>4} / {n:<4}");
+        }
+    }
+    Ok(())
+}
+
+pub fn oracle(args: &OracleArgs) -> Result<()> {
+    anyhow::ensure!(args.episodes >= 1, "--episodes must be at least 1");
+    anyhow::ensure!(args.candidates >= 1, "--candidates must be at least 1");
+    anyhow::ensure!(args.angles >= 1, "--angles must be at least 1");
+    let mut env = make_env(&args.scene)?;
+    let oracle = Oracle { candidates: args.candidates, angles: args.angles, ..Oracle::default() };
+    let t0 = std::time::Instant::now();
+    let run = oracle.run(&mut env, args.episodes, args.scene.seed)?;
+    let wall_s = t0.elapsed().as_secs_f64();
+    if args.json {
+        let mut j = serde_json::to_value(&run)?;
+        j["success_rate"] = serde_json::json!(run.success_rate());
+        j["wall_s"] = serde_json::json!(wall_s);
+        println!("{j}");
+    } else {
+        println!(
+            "{} episodes, {} attempts: success {:.1} %, {} trays emptied, {:.1} previews per attempt, {} preview mismatches, {:.0} s",
+            run.episodes,
+            run.attempts,
+            100.0 * run.success_rate(),
+            run.trays_emptied,
+            run.previews as f64 / run.attempts.max(1) as f64,
+            run.preview_mismatches,
+            wall_s
+        );
+        for s in &run.by_objects_left {
+            println!(
+                "  {:2} left: {:3} / {:3} = {:.3}  (none of {} candidates lifted anything: {})",
+                s.objects_left,
+                s.successes,
+                s.attempts,
+                s.successes as f64 / s.attempts.max(1) as f64,
+                args.candidates,
+                s.none_found
+            );
         }
     }
     Ok(())

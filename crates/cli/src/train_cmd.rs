@@ -171,6 +171,10 @@ pub struct EvalArgs {
     /// the paper's sequential choice)
     #[arg(long)]
     pub rerank: Option<usize>,
+    /// choose with the symmetry ensemble (`agent.ensemble`: q1 over its pooling phases, q2
+    /// over the crop's mirror), whatever the run was trained with
+    #[arg(long)]
+    pub ensemble: bool,
     /// folder of *.obj meshes (default: the run's own objects)
     #[arg(long)]
     pub objects: Option<PathBuf>,
@@ -192,6 +196,9 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     }
     if let Some(k) = args.rerank {
         cfg.learner.agent.rerank_pixels = k;
+    }
+    if args.ensemble {
+        cfg.learner.agent.ensemble = true;
     }
     let view = cfg.sim.view;
     let mut agent = Agent::new(&cfg.learner, view.pixels, view.action_border, device(&args.device)?)?.with_sim_rules(&cfg.sim)?;

@@ -250,6 +250,49 @@ impl Agent {
         Ok(self.q2.forward_logits(&(crops * self.cfg.input_scale))?.select(1, 0))
     }
 
+    /// q1's logits as action selection uses them: with `agent.ensemble`, the mean over the
+    /// pooling phases (the heightmap shifted by (dr, dc) ∈ [0, d)², edge-replicated, and the
+    /// map shifted back), else `q1_logits`.
+    pub fn selection_q1_logits(&self, hm: &Tensor) -> Result<Tensor> {
+        let d = self.cfg.q1_downsample as i64;
+        if !self.cfg.agent.ensemble || d == 1 {
+            return self.q1_logits(hm);
+        }
+        let n = self.side as i64;
+        let mut sum: Option<Tensor> = None;
+        for dr in 0..d {
+            for dc in 0..d {
+                // shifted[p] = hm[p + (dr, dc)], so the scene point at p is rated at p − (dr, dc).
+                let shifted = hm.pad([0, dc, 0, dr], "replicate", None).narrow(2, dr, n).narrow(3, dc, n);
+                let q = self.q1_logits(&shifted)?;
+                let back = q.pad([dc, 0, dr, 0], "replicate", None).narrow(2, 0, n).narrow(3, 0, n);
+                sum = Some(match sum {
+                    Some(s) => s + back,
+                    None => back,
+                });
+            }
+        }
+        Ok(sum.expect("d ≥ 1") / (d * d) as f64)
+    }
+
+    /// q2's logits (N, angles) at heightmap pixels (batch, row, col) as action selection uses
+    /// them: with `agent.ensemble`, the mean of the crop's and of its mirror image's, the
+    /// mirror taken about the grasp pixel (the crop of the column-flipped heightmap at the
+    /// mirrored column), its angle index i rating −θ_i, i.e. index (angles − i) mod angles.
+    pub fn selection_q2_logits(&self, hm: &Tensor, pixels: &[(usize, usize, usize)]) -> Result<Tensor> {
+        let l = self.q2_logits(&self.crops(hm, pixels))?;
+        if !self.cfg.agent.ensemble {
+            return Ok(l);
+        }
+        let n = self.side;
+        let mirrored: Vec<(usize, usize, usize)> = pixels.iter().map(|&(b, r, c)| (b, r, n - 1 - c)).collect();
+        let lm = self.q2_logits(&self.crops(&hm.flip([3]), &mirrored))?;
+        let a = self.angles() as i64;
+        let index: Vec<i64> = (0..a).map(|i| (a - i) % a).collect();
+        let lm = lm.index_select(1, &Tensor::from_slice(&index).to_device(self.device));
+        Ok((l + lm) / 2.0)
+    }
+
     fn set_eval(&mut self, eval: bool) {
         self.q1.set_training(!eval);
         self.q2.set_training(!eval);
@@ -297,7 +340,7 @@ impl Agent {
         self.set_eval(true);
         let out = tch::no_grad(|| -> Result<(Vec<f32>, Tensor)> {
             let hm = self.heightmaps(&[heightmap]);
-            let q = self.q1_map(&hm)?.view([-1]).to_kind(Kind::Float).to_device(Device::Cpu);
+            let q = self.selection_q1_logits(&hm)?.sigmoid().view([-1]).to_kind(Kind::Float).to_device(Device::Cpu);
             Ok((Vec::<f32>::try_from(&q).map_err(LearnError::Torch)?, hm))
         });
         let (q1, hm) = match out {
@@ -324,8 +367,7 @@ impl Agent {
         };
         let q2 = tch::no_grad(|| -> Result<Vec<f32>> {
             let px: Vec<(usize, usize, usize)> = picks.iter().map(|&(r, c)| (0, r, c)).collect();
-            let crop = self.crops(&hm, &px);
-            let v = self.q2_values(&crop)?.view([-1]).to_kind(Kind::Float).to_device(Device::Cpu);
+            let v = self.selection_q2_logits(&hm, &px)?.sigmoid().view([-1]).to_kind(Kind::Float).to_device(Device::Cpu);
             Ok(Vec::<f32>::try_from(&v).map_err(LearnError::Torch)?)
         });
         self.set_eval(false);

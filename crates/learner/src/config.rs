@@ -102,6 +102,13 @@ pub struct AgentConfig {
     /// the critic trained on the executed grasps, so rating the few best pixels with it is a
     /// closer maximiser of the learned Q at a few crops' cost.
     pub rerank_pixels: usize,
+    /// Action selection averages each network's logits over the exact symmetries it lacks:
+    /// q1 over the `q1_downsample`² phases of its average pooling (a scene shifted by one
+    /// pixel is not a pooled scene shifted), q2 over the crop's mirror image about the grasp
+    /// pixel (q2 is C16-equivariant, not D16; the two-finger gripper is mirror-symmetric, so
+    /// the mirrored crop's angle −θ rates θ). An ensemble of the same weights: it changes
+    /// what is chosen, not what is learned. Costs q1_downsample² q1 passes and 2 q2 passes.
+    pub ensemble: bool,
 }
 
 impl Default for AgentConfig {
@@ -131,6 +138,7 @@ impl Default for AgentConfig {
             q2_input: Q2Input::MinusZ,
             crop_check: true,
             rerank_pixels: 0,
+            ensemble: false,
         }
     }
 }

@@ -607,3 +607,45 @@ fn reranking_picks_q2s_best_among_q1s_best_pixels() {
     let err = seeded_agent(3, &cfg, side, 8).err().expect("10 000 crops per choice must be refused").to_string();
     assert!(err.contains("rerank_pixels"), "{err}");
 }
+
+/// The selection ensemble's q2 half: on a scene mirror-symmetric about the grasp pixel's
+/// column, the mirrored crop is the crop itself, so the ensemble must rate θ and −θ alike
+/// (index i and (8 − i) mod 8), which the C16 q2 alone does not. Its q1 half is the mean of
+/// the pooling phases: a constant map stays that constant.
+#[test]
+fn selection_ensemble_is_mirror_symmetric() {
+    let side = 32;
+    let mut cfg = LearnerConfig::fast();
+    cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3, head_channels: 3 };
+    cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1 };
+    cfg.head_init_scale = 0.05;
+    cfg.agent.ensemble = true;
+    let agent = seeded_agent(9, &cfg, side, 8).unwrap();
+    let plain = { let mut c = cfg.clone(); c.agent.ensemble = false; seeded_agent(9, &c, side, 8).unwrap() };
+    let (r, c0) = (13usize, 16usize);
+    // Asymmetric in rows, symmetric in columns about c0.
+    let map: Vec<f32> = (0..side * side)
+        .map(|i| {
+            let (rr, cc) = ((i / side) as f32, (i % side) as f32);
+            let dc = (cc - c0 as f32).abs();
+            0.03 * (-((rr - 10.0).powi(2) + (dc - 3.0).powi(2)) / 6.0).exp() + 0.02 * (-((rr - 18.0).powi(2) + dc * dc) / 10.0).exp() * (rr / side as f32)
+        })
+        .collect();
+    let hm = agent.heightmaps(&[map.as_slice()]);
+    let e = values(&agent.selection_q2_logits(&hm, &[(0, r, c0)]).unwrap());
+    let p = values(&plain.selection_q2_logits(&hm, &[(0, r, c0)]).unwrap());
+    let asym = (1..8).map(|i| (p[i] - p[8 - i]).abs()).fold(0.0, f64::max);
+    assert!(asym > 1e-4, "q2 alone is already mirror-symmetric here ({asym}): the check would be empty");
+    for i in 0..8 {
+        assert!((e[i] - e[(8 - i) % 8]).abs() < 1e-5, "ensemble angle {i}: {} vs {}", e[i], e[(8 - i) % 8]);
+    }
+    // Away from the mirror the two halves differ, so the ensemble is not q2 alone.
+    let e_off = values(&agent.selection_q2_logits(&hm, &[(0, r, c0 + 3)]).unwrap());
+    let p_off = values(&plain.selection_q2_logits(&hm, &[(0, r, c0 + 3)]).unwrap());
+    assert!(e_off.iter().zip(&p_off).any(|(a, b)| (a - b).abs() > 1e-5));
+    let flat = agent.heightmaps(&[vec![0.02f32; side * side].as_slice()]);
+    let q = agent.selection_q1_logits(&flat).unwrap();
+    let spread = (q.max() - q.min()).double_value(&[]);
+    let q_plain = plain.q1_logits(&flat).unwrap();
+    assert!((q - q_plain).abs().max().double_value(&[]) < 1e-5 && spread < 1e-5, "a flat scene: phases agree");
+}

@@ -212,6 +212,16 @@ impl BinPickingEnv {
         })
     }
 
+    /// What `step(action)` would do physically, tried on a copy of the scene: the scene,
+    /// the episode and the random state are left as they are. Costs one grasp's simulation.
+    pub fn preview(&self, action: GraspAction) -> Result<GraspReport> {
+        if self.done.is_some() {
+            return Err(SimError::EpisodeOver);
+        }
+        let (x, y, z) = self.action_target(&action)?;
+        Ok(self.scene.snapshot().grasp(x, y, z, action.theta))
+    }
+
     /// World position and fingertip height of an action, after validating it.
     pub fn action_target(&self, a: &GraspAction) -> Result<(f32, f32, f32)> {
         let n = self.config.view.pixels as f32;

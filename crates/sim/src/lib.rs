@@ -14,6 +14,7 @@ pub mod gripper;
 pub mod heuristic;
 pub mod mask;
 pub mod mesh;
+pub mod oracle;
 pub mod procedural;
 pub mod render;
 pub mod scene;
@@ -24,3 +25,4 @@ pub use env::{BinPickingEnv, DoneReason, GraspAction, GraspEnv, Observation, Res
 pub use error::{Result, SimError};
 pub use grid::{Grid, View};
 pub use heuristic::Heuristic;
+pub use oracle::Oracle;

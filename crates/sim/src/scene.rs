@@ -13,7 +13,7 @@ pub const WORLD_GROUP: Group = Group::GROUP_1;
 pub const GRIPPER_GROUP: Group = Group::GROUP_2;
 
 /// An object in the scene.
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 pub struct SceneObject {
     /// 1-based id, as drawn in the id image; unique within an episode.
     pub id: u16,
@@ -77,6 +77,36 @@ impl Scene {
         let mut scene = Scene { world, config: config.clone(), tray_colliders, objects: Vec::new(), gripper, steps: 0 };
         scene.park_gripper();
         scene
+    }
+
+    /// An independent copy of the world in its current state, for trying an action without
+    /// committing to it (oracle baselines, diagnostics). The pipelines are workspaces and
+    /// start empty; everything that carries state (bodies, colliders, joints, contact
+    /// manifolds with their warm-start impulses, islands, broad phase) is copied, so stepping
+    /// the copy gives what stepping the original would (a test checks it).
+    pub fn snapshot(&self) -> Scene {
+        let w = &self.world;
+        let world = PhysicsWorld {
+            gravity: w.gravity,
+            integration_parameters: w.integration_parameters,
+            islands: w.islands.clone(),
+            broad_phase: w.broad_phase.clone(),
+            narrow_phase: w.narrow_phase.clone(),
+            bodies: w.bodies.clone(),
+            colliders: w.colliders.clone(),
+            impulse_joints: w.impulse_joints.clone(),
+            multibody_joints: w.multibody_joints.clone(),
+            soft_bodies: w.soft_bodies.clone(),
+            ..PhysicsWorld::default()
+        };
+        Scene {
+            world,
+            config: self.config.clone(),
+            tray_colliders: self.tray_colliders.clone(),
+            objects: self.objects.clone(),
+            gripper: self.gripper.clone(),
+            steps: self.steps,
+        }
     }
 
     pub fn tray_look(&self) -> TrayLook {

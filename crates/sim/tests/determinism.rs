@@ -61,3 +61,53 @@ fn same_seed_same_episode_across_processes() {
         assert_eq!(child.as_str(), here, "a separate process gave a different episode");
     }
 }
+
+/// `preview` tries a grasp on a copy of the scene: it reports exactly what `step` then does
+/// (the copy carries every piece of physics state, contact warm starts included), and the
+/// scene it was asked about stays as it was. Heuristic grasps and grasps at an empty corner
+/// of the action region, several episodes deep.
+#[test]
+fn preview_predicts_step_and_leaves_the_scene_alone() {
+    use rand::SeedableRng;
+    let mut env = BinPickingEnv::new(SimConfig::default()).unwrap();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+    env.reset(5).unwrap();
+    let (mut successes, mut failures) = (0, 0);
+    for k in 0..10 {
+        let before = env.observe().heightmap.data.clone();
+        let a = match Heuristic::default().choose(env.observe(), env.config(), &mut rng) {
+            Some(a) if k % 3 != 2 => a,
+            _ => sim::GraspAction { row: 20.0, col: 20.0, theta: 0.3 },
+        };
+        let seen = env.preview(a).unwrap();
+        assert_eq!(env.observe().heightmap.data, before, "preview changed the observation");
+        let again = env.preview(a).unwrap();
+        let out = env.step(a).unwrap();
+        for r in [&seen, &again] {
+            assert_eq!((r.success, r.blocked, r.closed_empty, r.steps), (out.report.success, out.report.blocked, out.report.closed_empty, out.report.steps));
+            assert_eq!(r.reached_z.to_bits(), out.report.reached_z.to_bits(), "grasp {k}: preview reached another height");
+        }
+        if out.report.success { successes += 1 } else { failures += 1 }
+        if env.done().is_some() {
+            assert!(env.preview(a).is_err(), "a finished episode has nothing to preview");
+            break;
+        }
+    }
+    assert!(successes > 0 && failures > 0, "the test should see both outcomes: {successes} / {failures}");
+}
+
+/// The lookahead grasper empties procedural trays: its previews are exact, and with 16
+/// candidates per attempt it lifts something at nearly every attempt (the heuristic alone
+/// reads ~0.98 on its own attempts here, and stops at objects it finds no fit for).
+#[test]
+fn oracle_empties_procedural_trays_with_exact_previews() {
+    let mut env = BinPickingEnv::new(SimConfig::default()).unwrap();
+    let oracle = sim::Oracle { candidates: 16, ..sim::Oracle::default() };
+    let run = oracle.run(&mut env, 2, 11).unwrap();
+    assert_eq!(run.episodes, 2);
+    assert_eq!(run.preview_mismatches, 0);
+    assert!(run.success_rate() >= 0.9, "oracle success {:.3} over {} attempts", run.success_rate(), run.attempts);
+    assert_eq!(run.trays_emptied, 2, "{run:?}");
+    let by_left: usize = run.by_objects_left.iter().map(|s| s.attempts).sum();
+    assert_eq!(by_left, run.attempts);
+}

@@ -1,0 +1,107 @@
+//! Development diagnostic: where a trained policy's greedy test grasps leave success on the
+//! table. Before each grasp it previews, on copies of the scene (`BinPickingEnv::preview`):
+//! all of q2's angles at the chosen pixel; q1's next best pixels (at least 3 px from every
+//! pixel already taken) with q2's best angle there; and uniform random mask pixels at random
+//! angles. Then it executes the policy's grasp. One JSON line per grasp; a summary on
+//! stderr: for the failures, how often another angle at the same pixel would have lifted
+//! something (q2's ranking), another of q1's top pixels (q1's ranking), or any random draw.
+//!
+//! cargo run --release --example headroom -- Q1 Q2 GRASPS SEED TOP RANDOM [OBJECTS_DIR|-] [LEARNER_TOML|-]
+mod common;
+use rand::{Rng, SeedableRng};
+use sim::{GraspAction, GraspEnv};
+use tch::Kind;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let a: Vec<String> = std::env::args().collect();
+    let (q1, q2, n, seed) = (&a[1], &a[2], a[3].parse::<usize>()?, a[4].parse::<u64>()?);
+    let (top, random): (usize, usize) = (a[5].parse()?, a[6].parse()?);
+    let cfg = common::learner_config(a.get(8))?;
+    let mut env = common::default_env(a.get(7))?;
+    let mut agent = common::trained_agent(&cfg, &env, q1, q2)?;
+    let side = env.view().pixels;
+    let angles = agent.angles();
+    let theta = |i: usize| i as f32 * std::f32::consts::PI / angles as f32;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let mut ep = seed * 100_000;
+    env.reset(ep)?;
+    let (mut fails, mut angle_fix, mut pixel_fix, mut any_fix, mut successes) = (0, 0, 0, 0, 0);
+    // Within-pixel ranking: q2 of a lifting angle above q2 of a failing one.
+    let (mut q2_scores, mut q2_labels) = (Vec::new(), Vec::new());
+    for _ in 0..n {
+        if env.done().is_some() {
+            ep += 1;
+            env.reset(ep)?;
+        }
+        let obs = env.observe().clone();
+        let left = env.objects_left();
+        let mask = env.action_mask();
+        let c = agent.select(&obs.heightmap.data, &mask, cfg.agent.test_tau, false, &mut rng)?;
+        let under = *obs.ids.get(c.row, c.col);
+        let target = env.scene().objects.iter().find(|o| o.id == under).map(|o| o.name.clone());
+        let chosen = GraspAction { row: c.row as f32, col: c.col as f32, theta: theta(c.angle) };
+        let at_pixel: Vec<bool> =
+            (0..angles).map(|i| env.preview(GraspAction { theta: theta(i), ..chosen }).map(|r| r.success)).collect::<Result<_, _>>()?;
+        for (i, &ok) in at_pixel.iter().enumerate() {
+            q2_scores.push(c.q2[i]);
+            q2_labels.push(ok);
+        }
+        let ok = at_pixel[c.angle];
+        let (mut other_pixels, mut random_hits) = (Vec::new(), 0);
+        if !ok {
+            // q1's next best pixels on the mask, spread apart, each at q2's best angle; then random draws.
+            let (q1map, hm) = tch::no_grad(|| -> Result<(Vec<f32>, tch::Tensor), Box<dyn std::error::Error>> {
+                let hm = agent.heightmaps(&[&obs.heightmap.data]);
+                let q = agent.q1_map(&hm)?.view([-1]).to_kind(Kind::Float);
+                Ok((Vec::<f32>::try_from(&q)?, hm))
+            })?;
+            let mut order: Vec<(usize, usize)> =
+                (0..side).flat_map(|r| (0..side).map(move |cc| (r, cc))).filter(|&(r, cc)| mask[(r, cc)]).collect();
+            order.sort_by(|x, y| q1map[y.0 * side + y.1].total_cmp(&q1map[x.0 * side + x.1]));
+            let mut taken = vec![(c.row, c.col)];
+            for &(r, cc) in &order {
+                if other_pixels.len() == top {
+                    break;
+                }
+                if taken.iter().any(|&(tr, tc)| (tr as i64 - r as i64).pow(2) + (tc as i64 - cc as i64).pow(2) < 9) {
+                    continue;
+                }
+                taken.push((r, cc));
+                let best = tch::no_grad(|| -> Result<usize, Box<dyn std::error::Error>> {
+                    let v = agent.q2_values(&agent.crops(&hm, &[(0, r, cc)]))?.view([-1]).to_kind(Kind::Float);
+                    Ok(Vec::<f32>::try_from(&v)?.iter().enumerate().max_by(|x, y| x.1.total_cmp(y.1)).map(|(i, _)| i).unwrap_or(0))
+                })?;
+                let hit = env.preview(GraspAction { row: r as f32, col: cc as f32, theta: theta(best) })?.success;
+                other_pixels.push(hit);
+            }
+            let on: Vec<&(usize, usize)> = order.iter().collect();
+            for _ in 0..random {
+                if on.is_empty() {
+                    break;
+                }
+                let (r, cc) = *on[rng.random_range(0..on.len())];
+                random_hits += env.preview(GraspAction { row: r as f32, col: cc as f32, theta: theta(rng.random_range(0..angles)) })?.success as usize;
+            }
+            fails += 1;
+            angle_fix += at_pixel.iter().any(|&v| v) as usize;
+            pixel_fix += other_pixels.iter().any(|&v| v) as usize;
+            any_fix += (at_pixel.iter().any(|&v| v) || other_pixels.iter().any(|&v| v) || random_hits > 0) as usize;
+        } else {
+            successes += 1;
+        }
+        let outcome = env.step(chosen)?;
+        if ok != outcome.report.success {
+            return Err(format!("preview and step disagree at grasp of episode {ep}").into());
+        }
+        println!(
+            "{}",
+            serde_json::json!({"episode": ep, "left": left, "success": ok, "target": target, "row": c.row, "col": c.col, "angle": c.angle, "q2": c.q2, "at_pixel": at_pixel,
+                "other_pixels": other_pixels, "random_hits": random_hits, "blocked": outcome.report.blocked, "empty": outcome.report.closed_empty})
+        );
+    }
+    eprintln!(
+        "{successes} / {n} successes; of {fails} failures: another angle at the pixel lifts {angle_fix}, one of q1's next {top} pixels at q2's best angle {pixel_fix}, any of those or {random} random draws {any_fix}; q2's within-pixel AUC {:.3}",
+        common::auc(&q2_scores, &q2_labels)
+    );
+    Ok(())
+}

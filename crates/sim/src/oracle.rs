@@ -1,0 +1,116 @@
+//! A lookahead grasper, the upper bound of the comparisons: it previews candidate grasps on
+//! copies of the scene (`BinPickingEnv::preview`, which sees the future) and executes the
+//! first that lifts something. Its candidates are the learner's own action space (a pixel
+//! of the action mask and one of `angles` yaws iπ/angles), led by the scripted heuristic's
+//! choice, so its success rate under the learner's episode rules (an episode ends with the
+//! tray empty or after `max_attempts`) is what a perfect policy over those actions would
+//! reach, as the number of candidates grows. No robot can do this; it answers whether a gap
+//! to a target is in the simulator or in the learning.
+
+use rand::{Rng, SeedableRng};
+use serde::Serialize;
+
+use crate::env::{BinPickingEnv, GraspAction, GraspEnv};
+use crate::error::Result;
+use crate::heuristic::Heuristic;
+
+#[derive(Clone, Debug)]
+pub struct Oracle {
+    /// Candidates previewed per attempt at most (the heuristic's counts as one).
+    pub candidates: usize,
+    /// Yaws the random candidates use: iπ/angles, the learner's q2 angles.
+    pub angles: usize,
+    pub heuristic: Heuristic,
+}
+
+impl Default for Oracle {
+    fn default() -> Self {
+        Oracle { candidates: 32, angles: 8, heuristic: Heuristic::default() }
+    }
+}
+
+/// Attempts and successes with a given number of objects left in the tray.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct LeftStats {
+    pub objects_left: usize,
+    pub attempts: usize,
+    pub successes: usize,
+    /// Attempts at which no candidate lifted anything (the last one was executed).
+    pub none_found: usize,
+    /// Candidates previewed.
+    pub previews: usize,
+}
+
+/// The record of an oracle run.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct OracleRun {
+    pub episodes: usize,
+    pub attempts: usize,
+    pub successes: usize,
+    pub previews: usize,
+    /// Attempts whose executed outcome differed from its preview (0 when previews are exact).
+    pub preview_mismatches: usize,
+    /// Episodes that ended with the tray empty.
+    pub trays_emptied: usize,
+    /// By objects left, most first.
+    pub by_objects_left: Vec<LeftStats>,
+}
+
+impl OracleRun {
+    pub fn success_rate(&self) -> f64 {
+        self.successes as f64 / self.attempts.max(1) as f64
+    }
+}
+
+impl Oracle {
+    /// A candidate: the heuristic's choice first (when it has one), then a uniform mask pixel
+    /// (any pixel when the mask is empty) at a uniform one of the angles.
+    fn candidate<R: Rng>(&self, k: usize, first: Option<GraspAction>, on: &[(usize, usize)], side: usize, rng: &mut R) -> GraspAction {
+        if let (0, Some(h)) = (k, first) {
+            return h;
+        }
+        let (r, c) = if on.is_empty() { (rng.random_range(0..side), rng.random_range(0..side)) } else { on[rng.random_range(0..on.len())] };
+        let theta = rng.random_range(0..self.angles) as f32 * std::f32::consts::PI / self.angles as f32;
+        GraspAction { row: r as f32, col: c as f32, theta }
+    }
+
+    /// Runs `episodes` whole episodes (seeds seed, seed+1, …).
+    pub fn run(&self, env: &mut BinPickingEnv, episodes: usize, seed: u64) -> Result<OracleRun> {
+        let candidates = self.candidates.max(1);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0x0_7ac1e);
+        let count = env.config().objects.count;
+        let mut by_left: Vec<LeftStats> = (0..=count).map(|n| LeftStats { objects_left: n, ..Default::default() }).collect();
+        let mut run = OracleRun::default();
+        for e in 0..episodes {
+            env.reset(seed + e as u64)?;
+            while env.done().is_none() {
+                let left = env.objects_left().min(count);
+                let mask = env.action_mask();
+                let side = mask.rows;
+                let on: Vec<(usize, usize)> = (0..side).flat_map(|r| (0..mask.cols).map(move |c| (r, c))).filter(|&(r, c)| mask[(r, c)]).collect();
+                let first = self.heuristic.choose(env.observe(), env.config(), &mut rng);
+                let (mut found, mut action, mut tried) = (false, None, 0);
+                while tried < candidates && !found {
+                    let a = self.candidate(tried, first, &on, side, &mut rng);
+                    tried += 1;
+                    found = env.preview(a)?.success;
+                    action = Some(a);
+                }
+                let out = env.step(action.expect("at least one candidate"))?;
+                run.preview_mismatches += (out.report.success != found) as usize;
+                let s = &mut by_left[left];
+                s.attempts += 1;
+                s.successes += out.report.success as usize;
+                s.none_found += (!found) as usize;
+                s.previews += tried;
+                run.attempts += 1;
+                run.successes += out.report.success as usize;
+                run.previews += tried;
+            }
+            run.episodes += 1;
+            run.trays_emptied += (env.objects_left() == 0) as usize;
+        }
+        run.by_objects_left = by_left.into_iter().rev().filter(|s| s.attempts > 0).collect();
+        Ok(run)
+    }
+}
