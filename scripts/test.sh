@@ -24,7 +24,10 @@ trap 'rm -f "$log"; rm -rf "$render_dir"' EXIT
 for img in heightmap rgb ids mask; do
   test -s "$render_dir/$img.png" || { echo "symgrasp sim render: no $img.png" >&2; exit 1; }
 done
-echo "symgrasp sim heuristic / render: ok"
+oracle_out="$("$ROOT/symgrasp" sim oracle --episodes 1 --candidates 8 --seed 1 --json)"
+grep -q '"preview_mismatches":0[,}]' <<<"$oracle_out" && grep -q '"success_rate"' <<<"$oracle_out" \
+  || { echo "symgrasp sim oracle: $oracle_out" >&2; exit 1; }
+echo "symgrasp sim heuristic / render / oracle: ok"
 # Kill a training run with SIGKILL after its first checkpoint, resume it, and check that it
 # finishes with every grasp and evaluation point logged exactly once.
 run_dir="$(mktemp -d)/run"
@@ -45,6 +48,7 @@ points=$(grep -c . "$run_dir/metrics.jsonl")
 [ "$grasps" = 60 ] && [ "$points" = 3 ] || { echo "train --resume: $grasps grasp lines (want 60), $points metric lines (want 3)" >&2; exit 1; }
 test -s "$run_dir/curve.png" || { echo "train: no curve.png" >&2; exit 1; }
 "$ROOT/symgrasp" eval --run "$run_dir" --grasps 5 --json | grep -q '"success_rate"' || { echo "eval: no success_rate" >&2; exit 1; }
+"$ROOT/symgrasp" eval --run "$run_dir" --grasps 5 --ensemble --json | grep -q '"success_rate"' || { echo "eval --ensemble: no success_rate" >&2; exit 1; }
 echo "symgrasp train (kill -9 + --resume) / eval: ok"
 # one closing summary over all test binaries (cargo's own last line is the doc-test binary's)
 awk '/^test result:/ { p += $4; f += $6; s += $8 } END { printf "tests: %d passed, %d failed, %d skipped\n", p, f, s }' "$log"

@@ -5,6 +5,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use learner::train::{evaluate, stream, EvalProtocol, RunConfig, Trainer};
 use learner::{Agent, EquiNet, LearnerConfig};
+use learner::config::Ensemble;
 use sim::heuristic::median;
 use std::path::{Path, PathBuf};
 use tch::Device;
@@ -172,9 +173,9 @@ pub struct EvalArgs {
     #[arg(long)]
     pub rerank: Option<usize>,
     /// choose with the symmetry ensemble (`agent.ensemble`: q1 over its pooling phases, q2
-    /// over the crop's mirror), whatever the run was trained with
-    #[arg(long)]
-    pub ensemble: bool,
+    /// over the crop's mirror) or not (`--ensemble false`); default: the run's setting
+    #[arg(long, num_args = 0..=1, default_missing_value = "true")]
+    pub ensemble: Option<bool>,
     /// folder of *.obj meshes (default: the run's own objects)
     #[arg(long)]
     pub objects: Option<PathBuf>,
@@ -197,8 +198,8 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     if let Some(k) = args.rerank {
         cfg.learner.agent.rerank_pixels = k;
     }
-    if args.ensemble {
-        cfg.learner.agent.ensemble = true;
+    if let Some(on) = args.ensemble {
+        cfg.learner.agent.ensemble = if on { Ensemble::Always } else { Ensemble::Off };
     }
     let view = cfg.sim.view;
     let mut agent = Agent::new(&cfg.learner, view.pixels, view.action_border, device(&args.device)?)?.with_sim_rules(&cfg.sim)?;

@@ -7,7 +7,7 @@ use sim::Grid;
 use tch::{Device, Kind, Reduction, Tensor};
 
 use crate::adam::Adam;
-use crate::config::{BoltzmannRegion, FailureTarget, LearnerConfig, LossKind, Q2Input};
+use crate::config::{BoltzmannRegion, Ensemble, FailureTarget, LearnerConfig, LossKind, Q2Input};
 use crate::error::{LearnError, Result};
 use crate::networks::{copy_vars, paste_vars, EquiNet, Q1Net, Q2Net};
 use crate::replay::Sample;
@@ -51,6 +51,8 @@ pub struct Agent {
     /// The simulator's grasp-height rule, which `Q2Input::MinusGraspZ` subtracts from each crop;
     /// `with_sim_rules` sets the run's (and refuses a rule other than the patch rule with it).
     z_rule: sim::config::ZRule,
+    /// Whether choices are test choices (`set_evaluating`), for `Ensemble::Test`.
+    evaluating: bool,
 }
 
 /// A copy of everything an SGD step changes: both networks' weights and both optimisers.
@@ -101,7 +103,7 @@ impl Agent {
         let opt2 = Adam::new(q2.var_store(), a.q2_lr.unwrap_or(a.lr), a.weight_decay, a.grad_clamp);
         let mask = sim::config::EpisodeConfig::default();
         let z_rule = sim::config::GripperConfig::default().z_rule;
-        Ok(Agent { cfg: cfg.clone(), q1, q2, opt1, opt2, device, side, border, mask, z_rule })
+        Ok(Agent { cfg: cfg.clone(), q1, q2, opt1, opt2, device, side, border, mask, z_rule, evaluating: false })
     }
 
     /// Uses the run's action-mask rule (its `episode` settings) and grasp-height rule
@@ -250,12 +252,27 @@ impl Agent {
         Ok(self.q2.forward_logits(&(crops * self.cfg.input_scale))?.select(1, 0))
     }
 
-    /// q1's logits as action selection uses them: with `agent.ensemble`, the mean over the
+    /// Marks the following choices as test choices (evaluation) or not (training), which
+    /// decides whether `Ensemble::Test` applies.
+    pub fn set_evaluating(&mut self, on: bool) {
+        self.evaluating = on;
+    }
+
+    /// Whether choices now use the selection ensemble.
+    pub fn ensemble_active(&self) -> bool {
+        match self.cfg.agent.ensemble {
+            Ensemble::Off => false,
+            Ensemble::Test => self.evaluating,
+            Ensemble::Always => true,
+        }
+    }
+
+    /// q1's logits as action selection uses them: with the ensemble active, the mean over the
     /// pooling phases (the heightmap shifted by (dr, dc) ∈ [0, d)², edge-replicated, and the
     /// map shifted back), else `q1_logits`.
     pub fn selection_q1_logits(&self, hm: &Tensor) -> Result<Tensor> {
         let d = self.cfg.q1_downsample as i64;
-        if !self.cfg.agent.ensemble || d == 1 {
+        if !self.ensemble_active() || d == 1 {
             return self.q1_logits(hm);
         }
         let n = self.side as i64;
@@ -276,12 +293,12 @@ impl Agent {
     }
 
     /// q2's logits (N, angles) at heightmap pixels (batch, row, col) as action selection uses
-    /// them: with `agent.ensemble`, the mean of the crop's and of its mirror image's, the
+    /// them: with the ensemble active, the mean of the crop's and of its mirror image's, the
     /// mirror taken about the grasp pixel (the crop of the column-flipped heightmap at the
     /// mirrored column), its angle index i rating −θ_i, i.e. index (angles − i) mod angles.
     pub fn selection_q2_logits(&self, hm: &Tensor, pixels: &[(usize, usize, usize)]) -> Result<Tensor> {
         let l = self.q2_logits(&self.crops(hm, pixels))?;
-        if !self.cfg.agent.ensemble {
+        if !self.ensemble_active() {
             return Ok(l);
         }
         let n = self.side;

@@ -102,13 +102,50 @@ pub struct AgentConfig {
     /// the critic trained on the executed grasps, so rating the few best pixels with it is a
     /// closer maximiser of the learned Q at a few crops' cost.
     pub rerank_pixels: usize,
-    /// Action selection averages each network's logits over the exact symmetries it lacks:
-    /// q1 over the `q1_downsample`² phases of its average pooling (a scene shifted by one
-    /// pixel is not a pooled scene shifted), q2 over the crop's mirror image about the grasp
-    /// pixel (q2 is C16-equivariant, not D16; the two-finger gripper is mirror-symmetric, so
-    /// the mirrored crop's angle −θ rates θ). An ensemble of the same weights: it changes
-    /// what is chosen, not what is learned. Costs q1_downsample² q1 passes and 2 q2 passes.
-    pub ensemble: bool,
+    /// When action selection averages each network's logits over the exact symmetries it
+    /// lacks (`Ensemble`): never, in test choices only, or in every choice.
+    pub ensemble: Ensemble,
+}
+
+/// The selection ensemble: each network's logits averaged over the exact symmetries it lacks:
+/// q1 over the `q1_downsample`² phases of its average pooling (a scene shifted by one
+/// pixel is not a pooled scene shifted), q2 over the crop's mirror image about the grasp
+/// pixel (q2 is C16-equivariant, not D16; the two-finger gripper is mirror-symmetric, so
+/// the mirrored crop's angle −θ rates θ). An ensemble of the same weights: it changes
+/// what is chosen, not what is learned. Costs q1_downsample² q1 passes and 2 q2 passes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", try_from = "EnsembleSetting")]
+pub enum Ensemble {
+    /// Every choice uses the networks as they are (the paper).
+    Off,
+    /// Test choices (evaluations, `symgrasp eval`) use the ensemble; training choices do not.
+    Test,
+    /// Every choice, exploration in training included.
+    Always,
+}
+
+/// How `agent.ensemble` may be written: a name, or (as run folders of the first version
+/// wrote it) a boolean, true meaning every choice.
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum EnsembleSetting {
+    Switch(bool),
+    Name(String),
+}
+
+impl TryFrom<EnsembleSetting> for Ensemble {
+    type Error = String;
+    fn try_from(v: EnsembleSetting) -> std::result::Result<Self, String> {
+        match v {
+            EnsembleSetting::Switch(on) => Ok(if on { Ensemble::Always } else { Ensemble::Off }),
+            EnsembleSetting::Name(n) => match n.as_str() {
+                "off" => Ok(Ensemble::Off),
+                "test" => Ok(Ensemble::Test),
+                "always" => Ok(Ensemble::Always),
+                _ => Err(format!("agent.ensemble {n:?}: expected \"off\", \"test\" or \"always\"")),
+            },
+        }
+    }
 }
 
 impl Default for AgentConfig {
@@ -138,7 +175,7 @@ impl Default for AgentConfig {
             q2_input: Q2Input::MinusZ,
             crop_check: true,
             rerank_pixels: 0,
-            ensemble: false,
+            ensemble: Ensemble::Off,
         }
     }
 }

@@ -425,7 +425,15 @@ pub const REPEAT_PX: usize = 4;
 
 /// Test grasps with the agent's current networks, on the fixed evaluation episodes reset from
 /// `seed` (the same episodes every time), chosen by `protocol`.
+/// Its choices are test choices (`Agent::set_evaluating`), for `Ensemble::Test`.
 pub fn evaluate(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, seed: u64, protocol: &EvalProtocol, rng: &mut StdRng) -> Result<EvalOutcome> {
+    agent.set_evaluating(true);
+    let out = evaluate_choices(agent, env, grasps, seed, protocol, rng);
+    agent.set_evaluating(false);
+    out
+}
+
+fn evaluate_choices(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, seed: u64, protocol: &EvalProtocol, rng: &mut StdRng) -> Result<EvalOutcome> {
     let adapt_steps = protocol.adapt_steps;
     let start = (adapt_steps > 0).then(|| agent.snapshot());
     let mut adapt = ReplayBuffer::new(agent.cfg.agent.buffer);

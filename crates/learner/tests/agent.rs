@@ -2,7 +2,7 @@
 //! of the whole q1/q2 pipeline.
 
 use learner::augment::{sample_augment, Augment};
-use learner::config::{AgentConfig, FailureTarget, LearnerConfig};
+use learner::config::{AgentConfig, Ensemble, FailureTarget, LearnerConfig};
 use learner::replay::{Grasp, ReplayBuffer, Sample};
 use learner::{Agent, Q1Config, Q2Config};
 use rand::SeedableRng;
@@ -619,9 +619,14 @@ fn selection_ensemble_is_mirror_symmetric() {
     cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3, head_channels: 3 };
     cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1 };
     cfg.head_init_scale = 0.05;
-    cfg.agent.ensemble = true;
-    let agent = seeded_agent(9, &cfg, side, 8).unwrap();
-    let plain = { let mut c = cfg.clone(); c.agent.ensemble = false; seeded_agent(9, &c, side, 8).unwrap() };
+    cfg.agent.ensemble = Ensemble::Test;
+    let mut agent = seeded_agent(9, &cfg, side, 8).unwrap();
+    // Training choices do not use it: the same networks read as they are.
+    let hm0 = agent.heightmaps(&[random_map(side, 4).as_slice()]);
+    let (a0, b0) = (agent.selection_q2_logits(&hm0, &[(0, 12, 14)]).unwrap(), agent.q2_logits(&agent.crops(&hm0, &[(0, 12, 14)])).unwrap());
+    assert!((a0 - b0).abs().max().double_value(&[]) == 0.0, "Ensemble::Test outside an evaluation");
+    agent.set_evaluating(true);
+    let plain = { let mut c = cfg.clone(); c.agent.ensemble = Ensemble::Off; let mut p = seeded_agent(9, &c, side, 8).unwrap(); p.set_evaluating(true); p };
     let (r, c0) = (13usize, 16usize);
     // Asymmetric in rows, symmetric in columns about c0.
     let map: Vec<f32> = (0..side * side)
@@ -648,4 +653,17 @@ fn selection_ensemble_is_mirror_symmetric() {
     let spread = (q.max() - q.min()).double_value(&[]);
     let q_plain = plain.q1_logits(&flat).unwrap();
     assert!((q - q_plain).abs().max().double_value(&[]) < 1e-5 && spread < 1e-5, "a flat scene: phases agree");
+}
+
+/// `agent.ensemble` takes its three names, and the booleans that the first version wrote
+/// into run folders; anything else is refused by name.
+#[test]
+fn ensemble_setting_parses_names_and_old_booleans() {
+    let base = LearnerConfig::fast();
+    for (text, want) in [("\"off\"", Ensemble::Off), ("\"test\"", Ensemble::Test), ("\"always\"", Ensemble::Always), ("true", Ensemble::Always), ("false", Ensemble::Off)] {
+        let cfg = base.with_overrides(&format!("[agent]\nensemble = {text}\n")).unwrap();
+        assert_eq!(cfg.agent.ensemble, want, "ensemble = {text}");
+    }
+    let err = base.with_overrides("[agent]\nensemble = \"sometimes\"\n").unwrap_err().to_string();
+    assert!(err.contains("sometimes") && err.contains("test"), "{err}");
 }

@@ -27,6 +27,8 @@ pub fn trained_agent(cfg: &LearnerConfig, env: &BinPickingEnv, q1: &str, q2: &st
     let mut agent = Agent::new(cfg, view.pixels, view.action_border, tch::Device::Cpu)?.with_sim_rules(env.config())?;
     agent.q1.load(std::path::Path::new(q1))?;
     agent.q2.load(std::path::Path::new(q2))?;
+    // The examples replay test choices.
+    agent.set_evaluating(true);
     Ok(agent)
 }
 
