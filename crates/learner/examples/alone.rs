@@ -35,8 +35,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             env.reset_with_objects(y as u64, &[(obj.clone(), pose, [0.8; 3], Some(sim.objects.mesh_mass))])?;
             let obs = env.observe().clone();
             let c = agent.select(&obs.heightmap.data, &env.action_mask(), cfg.agent.test_tau, false, &mut rng)?;
-            let theta = c.angle as f32 * std::f32::consts::PI / agent.angles() as f32;
-            let o = env.step(GraspAction { row: c.row as f32, col: c.col as f32, theta })?;
+            let o = env.step(GraspAction::at_pixel(c.row, c.col, c.angle, agent.angles()))?;
             let r = &o.report;
             w += r.success as usize;
             kinds.push(if r.success { 'S' } else if r.blocked { 'B' } else if r.closed_empty { 'E' } else { 'L' });

@@ -48,7 +48,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let obs = env.observe().clone();
                 let mask = env.action_mask();
                 let c = t.agent.select(&obs.heightmap.data, &mask, t.agent.cfg.agent.test_tau, false, &mut rng)?;
-                let theta = c.angle as f32 * std::f32::consts::PI / t.agent.angles() as f32;
+                let theta = GraspAction::theta_of(c.angle, t.agent.angles());
                 let id = *obs.ids.get(c.row, c.col);
                 let ang_err = if id == 0 { None } else { sim::grid::minor_axis_error(&obs.ids, id, theta).map(f32::to_degrees) };
                 let o = env.step(GraspAction { row: c.row as f32, col: c.col as f32, theta })?;

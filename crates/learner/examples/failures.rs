@@ -30,8 +30,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let left = env.objects_left();
         let mask = env.action_mask();
         let c = agent.select(&obs.heightmap.data, &mask, cfg.agent.test_tau, false, &mut rng)?;
-        let theta = c.angle as f32 * std::f32::consts::PI / agent.angles() as f32;
-        let o = env.step(GraspAction { row: c.row as f32, col: c.col as f32, theta })?;
+        let o = env.step(GraspAction::at_pixel(c.row, c.col, c.angle, agent.angles()))?;
         let mut hp = Vec::new();
         let mut ip = Vec::new();
         for dr in -24i64..24 {

@@ -1,8 +1,8 @@
 //! Development diagnostic: where a trained policy's greedy test grasps leave success on the
 //! table. Before each grasp it previews, on copies of the scene (`BinPickingEnv::preview`):
 //! all of q2's angles at the chosen pixel; q1's next best pixels (at least 3 px from every
-//! pixel already taken) with q2's best angle there; and uniform random mask pixels at random
-//! angles. Then it executes the policy's grasp. One JSON line per grasp; a summary on
+//! pixel already taken) with q2's best angle there, both rated as selection rates them;
+//! and uniform random mask pixels at random angles. Then it executes the policy's grasp. One JSON line per grasp; a summary on
 //! stderr: for the failures, how often another angle at the same pixel would have lifted
 //! something (q2's ranking), another of q1's top pixels (q1's ranking), or any random draw.
 //!
@@ -21,7 +21,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut agent = common::trained_agent(&cfg, &env, q1, q2)?;
     let side = env.view().pixels;
     let angles = agent.angles();
-    let theta = |i: usize| i as f32 * std::f32::consts::PI / angles as f32;
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     let mut ep = seed * 100_000;
     env.reset(ep)?;
@@ -39,9 +38,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let c = agent.select(&obs.heightmap.data, &mask, cfg.agent.test_tau, false, &mut rng)?;
         let under = *obs.ids.get(c.row, c.col);
         let target = env.scene().objects.iter().find(|o| o.id == under).map(|o| o.name.clone());
-        let chosen = GraspAction { row: c.row as f32, col: c.col as f32, theta: theta(c.angle) };
+        let chosen = GraspAction::at_pixel(c.row, c.col, c.angle, angles);
         let at_pixel: Vec<bool> =
-            (0..angles).map(|i| env.preview(GraspAction { theta: theta(i), ..chosen }).map(|r| r.success)).collect::<Result<_, _>>()?;
+            (0..angles).map(|i| env.preview(GraspAction::at_pixel(c.row, c.col, i, angles)).map(|r| r.success)).collect::<Result<_, _>>()?;
         for (i, &ok) in at_pixel.iter().enumerate() {
             q2_scores.push(c.q2[i]);
             q2_labels.push(ok);
@@ -52,7 +51,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             // q1's next best pixels on the mask, spread apart, each at q2's best angle; then random draws.
             let (q1map, hm) = tch::no_grad(|| -> Result<(Vec<f32>, tch::Tensor), Box<dyn std::error::Error>> {
                 let hm = agent.heightmaps(&[&obs.heightmap.data]);
-                let q = agent.q1_map(&hm)?.view([-1]).to_kind(Kind::Float);
+                let q = agent.selection_q1_logits(&hm)?.sigmoid().view([-1]).to_kind(Kind::Float);
                 Ok((Vec::<f32>::try_from(&q)?, hm))
             })?;
             let mut order: Vec<(usize, usize)> =
@@ -68,10 +67,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 }
                 taken.push((r, cc));
                 let best = tch::no_grad(|| -> Result<usize, Box<dyn std::error::Error>> {
-                    let v = agent.q2_values(&agent.crops(&hm, &[(0, r, cc)]))?.view([-1]).to_kind(Kind::Float);
+                    let v = agent.selection_q2_logits(&hm, &[(0, r, cc)])?.view([-1]).to_kind(Kind::Float);
                     Ok(Vec::<f32>::try_from(&v)?.iter().enumerate().max_by(|x, y| x.1.total_cmp(y.1)).map(|(i, _)| i).unwrap_or(0))
                 })?;
-                let hit = env.preview(GraspAction { row: r as f32, col: cc as f32, theta: theta(best) })?.success;
+                let hit = env.preview(GraspAction::at_pixel(r, cc, best, angles))?.success;
                 other_pixels.push(hit);
             }
             let on: Vec<&(usize, usize)> = order.iter().collect();
@@ -80,7 +79,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     break;
                 }
                 let (r, cc) = *on[rng.random_range(0..on.len())];
-                random_hits += env.preview(GraspAction { row: r as f32, col: cc as f32, theta: theta(rng.random_range(0..angles)) })?.success as usize;
+                random_hits += env.preview(GraspAction::at_pixel(r, cc, rng.random_range(0..angles), angles))?.success as usize;
             }
             fails += 1;
             angle_fix += at_pixel.iter().any(|&v| v) as usize;

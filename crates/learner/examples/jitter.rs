@@ -27,8 +27,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let obs = env.observe().clone();
         let mask = env.action_mask();
         let c = agent.select(&obs.heightmap.data, &mask, cfg.agent.test_tau, false, &mut rng)?;
-        let theta = c.angle as f32 * std::f32::consts::PI / agent.angles() as f32;
-        let base = GraspAction { row: c.row as f32, col: c.col as f32, theta };
+        let base = GraspAction::at_pixel(c.row, c.col, c.angle, agent.angles());
         let d = deg.to_radians();
         let variants = [
             base,

@@ -275,11 +275,7 @@ impl Trainer {
         let select_ms = tsel.elapsed().as_secs_f64() * 1e3;
 
         let angles = self.agent.angles();
-        let action = GraspAction {
-            row: choice.row as f32,
-            col: choice.col as f32,
-            theta: choice.angle as f32 * std::f32::consts::PI / angles as f32,
-        };
+        let action = GraspAction::at_pixel(choice.row, choice.col, choice.angle, angles);
         let tsim = Instant::now();
         let out = self.env.step(action)?;
         sim_ms += tsim.elapsed().as_secs_f64() * 1e3;
@@ -452,11 +448,7 @@ fn evaluate_choices(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, s
         let hm = env.observe().heightmap.data.clone();
         let mask = env.action_mask();
         let c = agent.select(&hm, &mask, streak.tau, false, rng)?;
-        let out = env.step(GraspAction {
-            row: c.row as f32,
-            col: c.col as f32,
-            theta: c.angle as f32 * std::f32::consts::PI / angles as f32,
-        })?;
+        let out = env.step(GraspAction::at_pixel(c.row, c.col, c.angle, angles))?;
         succ += out.report.success as usize;
         reward += out.reward as f64;
         streak.record(c.row, c.col, out.report.success);

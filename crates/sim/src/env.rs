@@ -28,6 +28,19 @@ pub struct GraspAction {
     pub theta: f32,
 }
 
+impl GraspAction {
+    /// θ of angle index `angle` out of `angles` evenly spaced over [0, π): the learner's
+    /// discrete closing directions (a parallel-jaw grasp at θ + π is the same grasp).
+    pub fn theta_of(angle: usize, angles: usize) -> f32 {
+        angle as f32 * std::f32::consts::PI / angles as f32
+    }
+
+    /// The grasp at pixel centre (row, col) along angle index `angle` of `angles`.
+    pub fn at_pixel(row: usize, col: usize, angle: usize, angles: usize) -> GraspAction {
+        GraspAction { row: row as f32, col: col as f32, theta: Self::theta_of(angle, angles) }
+    }
+}
+
 /// What the sensors see: heightmap (metres above the floor, with the configured noise),
 /// RGB, and object ids (0 = tray).
 pub type Observation = Frame;

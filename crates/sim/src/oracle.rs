@@ -45,6 +45,7 @@ pub struct LeftStats {
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct OracleRun {
     pub episodes: usize,
+    /// Totals over `by_objects_left`.
     pub attempts: usize,
     pub successes: usize,
     pub previews: usize,
@@ -70,8 +71,7 @@ impl Oracle {
             return h;
         }
         let (r, c) = if on.is_empty() { (rng.random_range(0..side), rng.random_range(0..side)) } else { on[rng.random_range(0..on.len())] };
-        let theta = rng.random_range(0..self.angles) as f32 * std::f32::consts::PI / self.angles as f32;
-        GraspAction { row: r as f32, col: c as f32, theta }
+        GraspAction::at_pixel(r, c, rng.random_range(0..self.angles), self.angles)
     }
 
     /// Runs `episodes` whole episodes (seeds seed, seed+1, …).
@@ -103,13 +103,13 @@ impl Oracle {
                 s.successes += out.report.success as usize;
                 s.none_found += (!found) as usize;
                 s.previews += tried;
-                run.attempts += 1;
-                run.successes += out.report.success as usize;
-                run.previews += tried;
             }
             run.episodes += 1;
             run.trays_emptied += (env.objects_left() == 0) as usize;
         }
+        run.attempts = by_left.iter().map(|s| s.attempts).sum();
+        run.successes = by_left.iter().map(|s| s.successes).sum();
+        run.previews = by_left.iter().map(|s| s.previews).sum();
         run.by_objects_left = by_left.into_iter().rev().filter(|s| s.attempts > 0).collect();
         Ok(run)
     }
