@@ -81,7 +81,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mask = env.action_mask();
         let c = agent.select(&hm, &mask, 1.0, true, &mut rng)?;
         let o = env.step(GraspAction { row: c.row as f32, col: c.col as f32, theta: c.angle as f32 * std::f32::consts::PI / 8.0 })?;
-        grasps.push(Grasp { heightmap: hm, side: view.pixels, row: c.row, col: c.col, angle: c.angle, reward: o.reward });
+        grasps.push(Grasp { heightmap: hm, side: view.pixels, row: c.row, col: c.col, angle: c.angle, reward: o.reward, outcome: Some(learner::replay::Outcome::from(&o)) });
     }
     let (train, held) = grasps.split_at(ntrain);
     // OFFLINE_ON_TRAIN=1 reports on the training grasps themselves: can the networks fit them?

@@ -35,6 +35,7 @@ fn main() -> Res<()> {
             col: 60 + e as usize,
             angle: e as usize,
             reward: (e % 2) as f32,
+            outcome: Some(learner::replay::Outcome { blocked: e % 4 == 0, closed_empty: e % 4 == 2 }),
         });
     }
     let maps: Vec<&[f32]> = batch.iter().map(|s| s.heightmap.as_slice()).collect();

@@ -33,6 +33,8 @@ pub struct LossTerms {
     pub total: f64,
     /// |q2(s, a) − r|, the original's logged TD error.
     pub td_error: f64,
+    /// The auxiliary outcome losses (blocked + closed empty), before their weight; 0 when off.
+    pub aux: f64,
 }
 
 pub struct Agent {
@@ -439,7 +441,9 @@ impl Agent {
         let idx_t = Tensor::from_slice(&idx).to_device(self.device).view([-1, 1]);
         let q1_pred_logit = q1_logit.gather(1, &idx_t, false).view([-1]);
         let pix: Vec<(usize, usize, usize)> = batch.iter().enumerate().map(|(i, s)| (i, s.row, s.col)).collect();
-        let q2_all_logit = self.q2_logits(&self.crops(&hm, &pix))?; // (B, angles)
+        // One q2 pass gives primitive 0 (the Q values) and the auxiliary heads after the primitives.
+        let q2_out = self.q2.forward_logits(&(self.crops(&hm, &pix) * self.cfg.input_scale))?; // (B, outputs, angles)
+        let q2_all_logit = q2_out.select(1, 0); // (B, angles)
         let q2_all = q2_all_logit.sigmoid();
         let ang: Vec<i64> = batch.iter().map(|s| s.angle as i64).collect();
         let ang_t = Tensor::from_slice(&ang).to_device(self.device).view([-1, 1]);
@@ -447,14 +451,7 @@ impl Agent {
         let q2_pred = q2_pred_logit.sigmoid();
         let rewards: Vec<f32> = batch.iter().map(|s| s.reward).collect();
         let r = Tensor::from_slice(&rewards).to_device(self.device);
-        // The loss of a prediction (given as its logit) against a target in [0, 1]: the
-        // paper's Huber on Q = sigmoid(logit), or binary cross-entropy on the logit, whose
-        // gradient (Q − target) does not vanish when the sigmoid saturates.
-        let kind = self.cfg.agent.loss;
-        let term = |logit: &Tensor, t: &Tensor| match kind {
-            LossKind::Huber => logit.sigmoid().smooth_l1_loss(t, Reduction::Mean, 1.0),
-            LossKind::CrossEntropy => logit.binary_cross_entropy_with_logits::<Tensor>(t, None, None, Reduction::Mean),
-        };
+        let term = |logit: &Tensor, t: &Tensor| self.term(logit, t);
 
         let l2 = term(&q2_pred_logit, &r);
         // L1': successes towards r; failures towards the best other angle of the current q2.
@@ -511,7 +508,9 @@ impl Agent {
             let pred = q_reg_logit.view([-1]).index_select(0, &flat_t);
             lb = term(&pred, &targets);
         }
-        let total = &l1 + &lb + &l2;
+        let w_aux = self.cfg.agent.aux_outcome_weight;
+        let aux = self.aux_loss(&q2_out, &ang_t, batch);
+        let total = &l1 + &lb + &l2 + &aux * w_aux;
         let td = (q2_pred.detach() - &r).abs().mean(Kind::Float).double_value(&[]);
         let terms = LossTerms {
             l1: l1.double_value(&[]),
@@ -519,8 +518,70 @@ impl Agent {
             l2: l2.double_value(&[]),
             total: total.double_value(&[]),
             td_error: td,
+            aux: aux.double_value(&[]),
         };
         Ok((total, terms))
+    }
+
+    /// q2's own terms on a batch (L2 and, when on, the auxiliary outcome heads), with
+    /// gradients attached: what `q2_step` trains on.
+    pub fn q2_loss(&self, batch: &[Sample]) -> Result<Tensor> {
+        let maps: Vec<&[f32]> = batch.iter().map(|s| s.heightmap.as_slice()).collect();
+        let hm = self.heightmaps(&maps);
+        let pix: Vec<(usize, usize, usize)> = batch.iter().enumerate().map(|(i, s)| (i, s.row, s.col)).collect();
+        let q2_out = self.q2.forward_logits(&(self.crops(&hm, &pix) * self.cfg.input_scale))?;
+        let ang: Vec<i64> = batch.iter().map(|s| s.angle as i64).collect();
+        let ang_t = Tensor::from_slice(&ang).to_device(self.device).view([-1, 1]);
+        let pred = q2_out.select(1, 0).gather(1, &ang_t, false).view([-1]);
+        let rewards: Vec<f32> = batch.iter().map(|s| s.reward).collect();
+        let r = Tensor::from_slice(&rewards).to_device(self.device);
+        let l2 = self.term(&pred, &r);
+        Ok(l2 + self.aux_loss(&q2_out, &ang_t, batch) * self.cfg.agent.aux_outcome_weight)
+    }
+
+    /// One extra SGD step for q2 alone (`agent.q2_extra_steps`): L2 and the auxiliary heads,
+    /// Adam on q2. q1 is untouched.
+    pub fn q2_step(&mut self, batch: &[Sample]) -> Result<f64> {
+        self.opt2.zero_grad();
+        let loss = self.q2_loss(batch)?;
+        let v = loss.double_value(&[]);
+        if !v.is_finite() {
+            return Err(LearnError::Config(format!("q2's loss became {v} (diverged)")));
+        }
+        loss.backward();
+        self.opt2.step();
+        Ok(v)
+    }
+
+    /// The loss of a prediction (given as its logit) against a target in [0, 1]: the paper's
+    /// Huber on Q = sigmoid(logit), or binary cross-entropy on the logit, whose gradient
+    /// (Q − target) does not vanish when the sigmoid saturates.
+    fn term(&self, logit: &Tensor, t: &Tensor) -> Tensor {
+        match self.cfg.agent.loss {
+            LossKind::Huber => logit.sigmoid().smooth_l1_loss(t, Reduction::Mean, 1.0),
+            LossKind::CrossEntropy => logit.binary_cross_entropy_with_logits::<Tensor>(t, None, None, Reduction::Mean),
+        }
+    }
+
+    /// The auxiliary outcome losses (before their weight) from q2's outputs (B, outputs,
+    /// angles): at the executed angle, was the descent blocked, did the fingers close on
+    /// nothing; grasps with a recorded outcome only. Zero when the heads are off.
+    fn aux_loss(&self, q2_out: &Tensor, ang_t: &Tensor, batch: &[Sample]) -> Tensor {
+        let mut aux = Tensor::zeros([], (Kind::Float, self.device));
+        let known: Vec<i64> = (0..batch.len()).filter(|&i| batch[i].outcome.is_some()).map(|i| i as i64).collect();
+        if self.cfg.agent.aux_outcome_weight <= 0.0 || known.is_empty() {
+            return aux;
+        }
+        let known_t = Tensor::from_slice(&known).to_device(self.device);
+        let outcomes: Vec<_> = known.iter().map(|&i| batch[i as usize].outcome.unwrap_or_default()).collect();
+        let first = self.cfg.q2.primitives as i64;
+        let labels = [outcomes.iter().map(|o| o.blocked as u8 as f32).collect::<Vec<_>>(), outcomes.iter().map(|o| o.closed_empty as u8 as f32).collect()];
+        for (j, lab) in labels.iter().enumerate() {
+            let logit = q2_out.select(1, first + j as i64).gather(1, ang_t, false).view([-1]).index_select(0, &known_t);
+            let t = Tensor::from_slice(lab).to_device(self.device);
+            aux = aux + logit.binary_cross_entropy_with_logits::<Tensor>(&t, None, None, Reduction::Mean);
+        }
+        aux
     }
 
     /// One SGD step on a batch: loss, backward, clamp, Adam on both networks.

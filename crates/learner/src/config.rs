@@ -105,6 +105,18 @@ pub struct AgentConfig {
     /// When action selection averages each network's logits over the exact symmetries it
     /// lacks (`Ensemble`): never, in test choices only, or in every choice.
     pub ensemble: Ensemble,
+    /// Weight of the auxiliary outcome losses; 0 = off (the paper). q2 then also predicts, at
+    /// every angle, whether the descent is blocked and whether the fingers close on nothing
+    /// (its outputs after the primitives: `q2.aux_outputs = 2`), trained by cross-entropy at
+    /// the executed angle. Why: a failure's reward says only that it failed; a robot also
+    /// measures why (the arm stopped early, the gripper closed fully), and both are facts
+    /// about the crop's geometry that q2's features can learn from every failure.
+    pub aux_outcome_weight: f64,
+    /// Extra SGD steps per grasp for q2 alone (L2 and the auxiliary heads, each on a fresh
+    /// batch), after the joint steps; 0 = none (the paper). Why: q2 is the critic that ranks
+    /// the angles, it is still learning after 1000 steps when trained alone on saved buffers,
+    /// and a step on it alone costs a fraction of a joint step (no q1, no L1'' targets).
+    pub q2_extra_steps: usize,
 }
 
 /// The selection ensemble: each network's logits averaged over the exact symmetries it lacks:
@@ -176,6 +188,8 @@ impl Default for AgentConfig {
             crop_check: true,
             rerank_pixels: 0,
             ensemble: Ensemble::Off,
+            aux_outcome_weight: 0.0,
+            q2_extra_steps: 0,
         }
     }
 }
@@ -265,7 +279,7 @@ impl LearnerConfig {
             // units in the small q1").
             q1: Q1Config { rotations: 4, flip: true, fields: vec![8, 16, 32, 64], kernel: 3, head_channels: 16 },
             q1_downsample: 2,
-            q2: Q2Config { rotations: 16, fields: vec![4, 8, 16, 32], first_kernel: 7, block_kernel: 5, crop: 32, primitives: 1 },
+            q2: Q2Config { rotations: 16, fields: vec![4, 8, 16, 32], first_kernel: 7, block_kernel: 5, crop: 32, primitives: 1, aux_outputs: 0 },
             input_scale: 20.0,
             q1_centre_input: true,
             // Zeroed output layers: both networks start at exactly Q = 0.5 on any input. With
@@ -328,6 +342,18 @@ impl LearnerConfig {
         // and gigabytes per grasp, never a useful policy.
         if a.rerank_pixels > 256 {
             return bad(format!("agent.rerank_pixels {} must be at most 256 (0 or 1: the paper's sequential choice)", a.rerank_pixels));
+        }
+        if a.q2_extra_steps > 64 {
+            return bad(format!("agent.q2_extra_steps {} must be at most 64", a.q2_extra_steps));
+        }
+        if !(a.aux_outcome_weight >= 0.0 && a.aux_outcome_weight.is_finite()) {
+            return bad(format!("agent.aux_outcome_weight {} must be a finite number ≥ 0", a.aux_outcome_weight));
+        }
+        if a.aux_outcome_weight > 0.0 && self.q2.aux_outputs < 2 {
+            return bad(format!(
+                "agent.aux_outcome_weight > 0 needs q2.aux_outputs = 2 (the blocked and closed-empty heads), got {}",
+                self.q2.aux_outputs
+            ));
         }
         if self.q1_downsample == 0 || heightmap_side % (self.q1_downsample << (self.q1.fields.len())) != 0 {
             return bad(format!(

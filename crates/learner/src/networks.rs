@@ -396,11 +396,15 @@ pub struct Q2Config {
     pub crop: usize,
     /// number of action primitives sharing the network (paper: 2; the agent uses primitive 0)
     pub primitives: usize,
+    /// Extra outputs after the primitives, each a logit per angle like a Q value: the
+    /// auxiliary outcome heads (`agent.aux_outcome_weight`; 0 = none, the paper).
+    #[serde(default)]
+    pub aux_outputs: usize,
 }
 
 impl Q2Config {
     pub fn paper() -> Q2Config {
-        Q2Config { rotations: 16, fields: vec![8, 16, 32, 64], first_kernel: 7, block_kernel: 5, crop: 32, primitives: 2 }
+        Q2Config { rotations: 16, fields: vec![8, 16, 32, 64], first_kernel: 7, block_kernel: 5, crop: 32, primitives: 2, aux_outputs: 0 }
     }
     /// Number of Q values per primitive: the grasp angles iπ/(rotations/2).
     pub fn angles(&self) -> usize {
@@ -449,7 +453,7 @@ impl Q2Net {
             pool_layers.push(Pointwise::max_pool(&format!("q2.pool{i}"), &reg(f[i])?, 2)?);
         }
         let quotient = Representation::quotient_rotations(&g, 2)?;
-        let out = FieldType::repeat(&g, &quotient, 2 * cfg.primitives)?;
+        let out = FieldType::repeat(&g, &quotient, 2 * (cfg.primitives + cfg.aux_outputs))?;
         let final_side = cfg.crop / div;
         let head = R2Conv::build(&(&root / "head"), "q2.head", &reg(f[f.len() - 1])?, &out, ConvSpec::same(final_side).padding(0), mode)?;
         Ok(Q2Net { vs, cfg: cfg.clone(), conv0, relu0, blocks, pools: pool_layers, head, in_type })
@@ -459,7 +463,7 @@ impl Q2Net {
         &self.cfg
     }
 
-    /// Q values (B, primitives, angles) in (0, 1) for crops (B, 1, crop, crop).
+    /// Q values (B, primitives + aux_outputs, angles) in (0, 1) for crops (B, 1, crop, crop).
     pub fn forward(&self, crop: &Tensor) -> Result<Tensor> {
         Ok(self.forward_logits(crop)?.sigmoid())
     }
@@ -475,7 +479,7 @@ impl Q2Net {
             h = p.forward(&b.forward(&h)?)?;
         }
         let out = self.head.forward(&h)?.tensor; // (B, 2·P·A, 1, 1)
-        let (p, a) = (self.cfg.primitives as i64, self.cfg.angles() as i64);
+        let (p, a) = ((self.cfg.primitives + self.cfg.aux_outputs) as i64, self.cfg.angles() as i64);
         let l = out.view([-1, 2, p, a]);
         Ok(l.select(1, 1) - l.select(1, 0))
     }

@@ -23,6 +23,34 @@ pub struct Grasp {
     pub col: usize,
     pub angle: usize,
     pub reward: f32,
+    /// How the grasp went, for the auxiliary outcome heads; None where unknown (a buffer
+    /// saved before it was recorded).
+    #[serde(default)]
+    pub outcome: Option<Outcome>,
+}
+
+/// What a robot measures about a grasp besides its reward: whether the descent was stopped
+/// by something under the fingers (the arm's force or position error) and whether the
+/// fingers closed on nothing (the gripper's width).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Outcome {
+    pub blocked: bool,
+    pub closed_empty: bool,
+}
+
+impl From<&sim::StepOutcome> for Outcome {
+    fn from(o: &sim::StepOutcome) -> Outcome {
+        Outcome { blocked: o.report.blocked, closed_empty: o.report.closed_empty }
+    }
+}
+
+impl Outcome {
+    fn code(o: Option<Outcome>) -> i64 {
+        o.map_or(-1, |o| o.blocked as i64 | (o.closed_empty as i64) << 1)
+    }
+    fn from_code(c: i64) -> Option<Outcome> {
+        (0..4).contains(&c).then(|| Outcome { blocked: c & 1 != 0, closed_empty: c & 2 != 0 })
+    }
 }
 
 /// A sampled training example: a grasp seen through one augmentation.
@@ -33,6 +61,7 @@ pub struct Sample {
     pub col: usize,
     pub angle: usize,
     pub reward: f32,
+    pub outcome: Option<Outcome>,
 }
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
@@ -86,7 +115,7 @@ impl ReplayBuffer {
         let a = entry.1;
         let (r, c) = a.map_point(g.side, g.row as f32, g.col as f32);
         let clamp = |v: f32| (v.round().max(0.0) as usize).min(g.side - 1);
-        Sample { heightmap: a.apply(&g.heightmap, g.side), row: clamp(r), col: clamp(c), angle: a.map_angle(g.angle, angles), reward: g.reward }
+        Sample { heightmap: a.apply(&g.heightmap, g.side), row: clamp(r), col: clamp(c), angle: a.map_angle(g.angle, angles), reward: g.reward, outcome: g.outcome }
     }
 
     /// A batch of `size` samples; see the module note for `prioritise_failures`.
@@ -114,12 +143,14 @@ impl ReplayBuffer {
         let g = self.grasps.len() as i64;
         let ints: Vec<i64> = self.grasps.iter().flat_map(|g| [g.row as i64, g.col as i64, g.angle as i64, g.side as i64]).collect();
         let rewards: Vec<f32> = self.grasps.iter().map(|g| g.reward).collect();
+        let outcomes: Vec<i64> = self.grasps.iter().map(|g| Outcome::code(g.outcome)).collect();
         let ids: Vec<i64> = self.entries.iter().map(|e| e.0 as i64).collect();
         let aug: Vec<f32> = self.entries.iter().flat_map(|e| [e.1.rot16 as f32, e.1.t_row, e.1.t_col, e.1.flip as u8 as f32]).collect();
         vec![
             ("heightmaps".into(), Tensor::from_slice(&maps).view([g, side, side])),
             ("grasp_ints".into(), Tensor::from_slice(&ints).view([g, 4])),
             ("rewards".into(), Tensor::from_slice(&rewards)),
+            ("outcomes".into(), Tensor::from_slice(&outcomes)),
             ("entry_ids".into(), Tensor::from_slice(&ids)),
             ("entry_augments".into(), Tensor::from_slice(&aug).view([-1, 4])),
             ("meta".into(), Tensor::from_slice(&[self.capacity as i64, self.first_id as i64])),
@@ -136,7 +167,12 @@ impl ReplayBuffer {
         let maps = vec_f(get("heightmaps")?)?;
         let ids = vec_i(get("entry_ids")?)?;
         let aug = vec_f(get("entry_augments")?)?;
-        if meta.len() != 2 || ints.len() != rewards.len() * 4 || aug.len() != ids.len() * 4 {
+        // Buffers saved before outcomes were recorded have none: unknown.
+        let outcomes = match get("outcomes") {
+            Ok(t) => vec_i(t)?,
+            Err(_) => vec![-1; rewards.len()],
+        };
+        if meta.len() != 2 || ints.len() != rewards.len() * 4 || aug.len() != ids.len() * 4 || outcomes.len() != rewards.len() {
             return Err("buffer: inconsistent sizes".into());
         }
         let mut buf = ReplayBuffer { capacity: meta[0].max(1) as usize, first_id: meta[1] as u64, ..Default::default() };
@@ -154,6 +190,7 @@ impl ReplayBuffer {
                 col: ints[i * 4 + 1] as usize,
                 angle: ints[i * 4 + 2] as usize,
                 reward: *r,
+                outcome: Outcome::from_code(outcomes[i]),
             });
             offset = end;
         }

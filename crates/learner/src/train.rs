@@ -21,7 +21,7 @@ use crate::augment::sample_augment;
 use crate::config::{Exploration, LearnerConfig};
 use crate::error::{LearnError, Result};
 use crate::networks::EquiNet;
-use crate::replay::{Grasp, ReplayBuffer};
+use crate::replay::{Grasp, Outcome, ReplayBuffer};
 
 /// Everything that defines a run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -286,12 +286,16 @@ impl Trainer {
         let augments: Vec<_> = (0..a.augment_copies)
             .map(|_| sample_augment(&mut rng, side, self.agent.border, choice.row, choice.col, a.augment_translation_std, a.augment_rotate, a.augment_flip))
             .collect();
-        self.buffer.push(Grasp { heightmap, side, row: choice.row, col: choice.col, angle: choice.angle, reward: out.reward }, &augments);
+        self.buffer.push(Grasp { heightmap, side, row: choice.row, col: choice.col, angle: choice.angle, reward: out.reward, outcome: Some(Outcome::from(&out)) }, &augments);
         let mut loss = None;
         if g + 1 > a.training_offset {
             for _ in 0..a.sgd_steps_per_grasp {
                 let batch = self.buffer.sample(&mut rng, a.batch, a.prioritise_failures, angles);
                 loss = Some(self.agent.sgd_step(&batch, &mut rng)?);
+            }
+            for _ in 0..a.q2_extra_steps {
+                let batch = self.buffer.sample(&mut rng, a.batch, a.prioritise_failures, angles);
+                self.agent.q2_step(&batch)?;
             }
         }
         let sgd_ms = tsgd.elapsed().as_secs_f64() * 1e3;
@@ -460,7 +464,7 @@ fn evaluate_choices(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, s
                 let augs: Vec<_> = (0..a.augment_copies)
                     .map(|_| sample_augment(rng, agent.side, agent.border, c.row, c.col, a.augment_translation_std, a.augment_rotate, a.augment_flip))
                     .collect();
-                adapt.push(Grasp { heightmap: hm, side: agent.side, row: c.row, col: c.col, angle: c.angle, reward: out.reward }, &augs);
+                adapt.push(Grasp { heightmap: hm, side: agent.side, row: c.row, col: c.col, angle: c.angle, reward: out.reward, outcome: Some(Outcome::from(&out)) }, &augs);
                 for _ in 0..adapt_steps {
                     let batch = adapt.sample(rng, a.batch, a.prioritise_failures, angles);
                     agent.sgd_step(&batch, rng)?;

@@ -3,8 +3,8 @@
 
 use learner::augment::{sample_augment, Augment};
 use learner::config::{AgentConfig, Ensemble, FailureTarget, LearnerConfig};
-use learner::replay::{Grasp, ReplayBuffer, Sample};
-use learner::{Agent, Q1Config, Q2Config};
+use learner::replay::{Grasp, Outcome, ReplayBuffer, Sample};
+use learner::{Agent, EquiNet, Q1Config, Q2Config};
 use rand::SeedableRng;
 use sim::{Grid, SimConfig};
 use tch::{Device, Kind, Reduction, Tensor};
@@ -24,7 +24,7 @@ fn tiny(side: usize, border: usize, k: usize) -> Agent {
     let mut cfg = LearnerConfig::fast();
     cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3, head_channels: 0 };
     cfg.q1_downsample = 1;
-    cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1 };
+    cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1, aux_outputs: 0 };
     // The paper's agent settings (Huber, L1'' over the whole region), which the hand-made
     // checks below spell out; the fast preset's learning rate.
     cfg.agent = AgentConfig { lr: cfg.agent.lr, boltzmann_pixels: k, ..AgentConfig::default() };
@@ -83,7 +83,7 @@ fn mean(v: &[f64]) -> f64 {
 /// A batch of four grasps, two successes and two failures, at different pixels and angles.
 fn four_grasps(side: usize) -> Vec<Sample> {
     (0..4)
-        .map(|i| Sample { heightmap: random_map(side, i), row: 10 + i as usize * 3, col: 20 - i as usize * 2, angle: (i as usize * 3) % 8, reward: if i % 2 == 0 { 1.0 } else { 0.0 } })
+        .map(|i| Sample { heightmap: random_map(side, i), row: 10 + i as usize * 3, col: 20 - i as usize * 2, angle: (i as usize * 3) % 8, reward: if i % 2 == 0 { 1.0 } else { 0.0 }, outcome: None })
         .collect()
 }
 
@@ -153,7 +153,7 @@ fn boltzmann_term_over_the_whole_region() {
     let (side, border) = (16, 4);
     let region = (side - 2 * border) * (side - 2 * border);
     let agent = tiny(side, border, region);
-    let s = Sample { heightmap: random_map(side, 9), row: 8, col: 8, angle: 2, reward: 0.0 };
+    let s = Sample { heightmap: random_map(side, 9), row: 8, col: 8, angle: 2, reward: 0.0, outcome: None };
     let mut rng = rand::rngs::StdRng::seed_from_u64(1);
     let (_, terms) = agent.loss(std::slice::from_ref(&s), &mut rng).unwrap();
     let hm = agent.heightmaps(&[s.heightmap.as_slice()]);
@@ -253,7 +253,7 @@ fn replay_prioritises_the_newest_failure() {
     let mut rng = rand::rngs::StdRng::seed_from_u64(2);
     for g in 0..5 {
         let augs: Vec<Augment> = (0..8).map(|k| Augment { rot16: k as u8 * 2, t_row: 0.0, t_col: 0.0, flip: false }).collect();
-        buf.push(Grasp { heightmap: vec![g as f32; side * side], side, row: 8, col: 8, angle: 1, reward: if g == 4 { 0.0 } else { 1.0 } }, &augs);
+        buf.push(Grasp { heightmap: vec![g as f32; side * side], side, row: 8, col: 8, angle: 1, reward: if g == 4 { 0.0 } else { 1.0 }, outcome: (g >= 3).then_some(Outcome { blocked: g == 4, closed_empty: true }) }, &augs);
     }
     assert_eq!(buf.len(), 20, "capacity");
     assert_eq!(buf.grasps(), 3, "grasps no entry refers to are dropped");
@@ -268,6 +268,68 @@ fn replay_prioritises_the_newest_failure() {
     let mut r1 = rand::rngs::StdRng::seed_from_u64(7);
     let mut r2 = rand::rngs::StdRng::seed_from_u64(7);
     assert_eq!(buf.sample(&mut r1, 8, 4, 8), back.sample(&mut r2, 8, 4, 8));
+    assert_eq!(batch[7].outcome, Some(Outcome { blocked: true, closed_empty: true }), "the outcome travels with the grasp");
+    // A buffer saved before outcomes were recorded reads them as unknown.
+    let old: Vec<_> = buf.to_tensors().into_iter().filter(|(n, _)| n != "outcomes").collect();
+    let back = ReplayBuffer::from_tensors(&old).unwrap();
+    assert!(back.sample(&mut r1, 8, 0, 8).iter().all(|s| s.outcome.is_none()));
+}
+
+/// The auxiliary outcome heads: their term is the cross-entropy of q2's outputs after the
+/// primitives, at the executed angle, against the recorded outcome (grasps without one left
+/// out); it leaves L1' and L2 as they were, SGD on it teaches the heads, and asking for it
+/// without the heads is refused by name.
+#[test]
+fn auxiliary_outcome_heads_match_hand_computation() {
+    let side = 32;
+    let mut cfg = tiny(side, 8, 0).cfg.clone();
+    cfg.q2.aux_outputs = 2;
+    cfg.agent.aux_outcome_weight = 0.5;
+    cfg.validate(side).unwrap();
+    let mut agent = seeded_agent(3, &cfg, side, 8).unwrap();
+    let mut batch = four_grasps(side);
+    let outcomes = [Some((true, false)), Some((false, true)), None, Some((false, false))];
+    for (s, o) in batch.iter_mut().zip(outcomes) {
+        s.outcome = o.map(|(blocked, closed_empty)| Outcome { blocked, closed_empty });
+    }
+    let mut rng = rand::rngs::StdRng::seed_from_u64(0);
+    let (_, terms) = agent.loss(&batch, &mut rng).unwrap();
+    let (l1, l2, _) = hand_losses(&agent, &batch, side, huber);
+    let bce = |l: f64, y: f64| l.max(0.0) - l * y + (-l.abs()).exp().ln_1p();
+    let head_logits = |agent: &Agent, s: &Sample| {
+        let hm = agent.heightmaps(&[s.heightmap.as_slice()]);
+        let out = agent.q2.forward_logits(&(agent.crops(&hm, &[(0, s.row, s.col)]) * agent.cfg.input_scale)).unwrap();
+        (values(&out.select(1, 1))[s.angle], values(&out.select(1, 2))[s.angle])
+    };
+    let known: Vec<&Sample> = batch.iter().filter(|s| s.outcome.is_some()).collect();
+    let (mut blocked, mut empty) = (0.0, 0.0);
+    for s in &known {
+        let (lb, le) = head_logits(&agent, s);
+        let o = s.outcome.unwrap();
+        blocked += bce(lb, o.blocked as u8 as f64) / known.len() as f64;
+        empty += bce(le, o.closed_empty as u8 as f64) / known.len() as f64;
+    }
+    assert!((terms.aux - (blocked + empty)).abs() < 1e-5, "aux {} vs {}", terms.aux, blocked + empty);
+    assert!((terms.l1 - l1).abs() < 1e-6 && (terms.l2 - l2).abs() < 1e-6, "L1' and L2 unchanged");
+    assert!((terms.total - (l1 + l2 + 0.5 * terms.aux)).abs() < 1e-5, "total {terms:?}");
+
+    // No recorded outcome: no term.
+    let unknown: Vec<Sample> = batch.iter().map(|s| Sample { outcome: None, ..s.clone() }).collect();
+    assert_eq!(agent.loss(&unknown, &mut rng).unwrap().1.aux, 0.0);
+
+    // SGD teaches the heads: the blocked grasp's head rises above the others'.
+    agent.opt2.lr = 1e-3;
+    for _ in 0..100 {
+        agent.sgd_step(&batch, &mut rng).unwrap();
+    }
+    let after: Vec<(f64, f64)> = batch.iter().map(|s| head_logits(&agent, s)).collect();
+    assert!(after[0].0 > 0.0 && after[1].0 < 0.0 && after[3].0 < 0.0, "blocked head {after:?}");
+    assert!(after[1].1 > 0.0 && after[0].1 < 0.0 && after[3].1 < 0.0, "closed-empty head {after:?}");
+
+    let mut without = cfg.clone();
+    without.q2.aux_outputs = 0;
+    let err = without.validate(side).unwrap_err().to_string();
+    assert!(err.contains("q2.aux_outputs"), "{err}");
 }
 
 #[test]
@@ -303,7 +365,7 @@ fn rotated_scene_rotates_q1_and_shifts_q2() {
         cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3, head_channels: 3 };
         cfg.q1_downsample = downsample;
         cfg.q1_centre_input = centre;
-        cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1 };
+        cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1, aux_outputs: 0 };
         cfg.head_init_scale = 0.05; // zeroed heads would give constant maps, a check that cannot fail
         let agent = seeded_agent(8, &cfg, side, 8).unwrap();
         let map = random_map(side, 6);
@@ -348,7 +410,7 @@ fn sgd_fits_a_fixed_batch() {
     agent.opt1.lr = 1e-3;
     agent.opt2.lr = 1e-3;
     let batch: Vec<Sample> = (0..6)
-        .map(|i| Sample { heightmap: random_map(side, 20 + i), row: 12 + i as usize, col: 14, angle: i as usize % 8, reward: if i % 2 == 0 { 1.0 } else { 0.0 } })
+        .map(|i| Sample { heightmap: random_map(side, 20 + i), row: 12 + i as usize, col: 14, angle: i as usize % 8, reward: if i % 2 == 0 { 1.0 } else { 0.0 }, outcome: None })
         .collect();
     let mut rng = rand::rngs::StdRng::seed_from_u64(0);
     let first = agent.loss(&batch, &mut rng).unwrap().1;
@@ -497,7 +559,7 @@ fn fast_preset_starts_at_one_half_everywhere() {
 fn q2_can_have_its_own_learning_rate() {
     let mut cfg = LearnerConfig::paper();
     cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3, head_channels: 0 };
-    cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1 };
+    cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1, aux_outputs: 0 };
     let same = seeded_agent(0, &cfg, 32, 8).unwrap();
     assert_eq!((same.opt1.lr, same.opt2.lr), (cfg.agent.lr, cfg.agent.lr));
     let cfg = cfg.with_overrides("[agent]\nlr = 1e-3\nq2_lr = 2e-4\n").unwrap();
@@ -617,7 +679,7 @@ fn selection_ensemble_is_mirror_symmetric() {
     let side = 32;
     let mut cfg = LearnerConfig::fast();
     cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3, head_channels: 3 };
-    cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1 };
+    cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1, aux_outputs: 0 };
     cfg.head_init_scale = 0.05;
     cfg.agent.ensemble = Ensemble::Test;
     let mut agent = seeded_agent(9, &cfg, side, 8).unwrap();
@@ -666,4 +728,27 @@ fn ensemble_setting_parses_names_and_old_booleans() {
     }
     let err = base.with_overrides("[agent]\nensemble = \"sometimes\"\n").unwrap_err().to_string();
     assert!(err.contains("sometimes") && err.contains("test"), "{err}");
+}
+
+/// `q2_step` trains q2 alone on L2: q1's weights stay bit for bit, q2's loss on the batch
+/// falls, and it equals the joint loss's L2 term when the auxiliary heads are off.
+#[test]
+fn q2_step_trains_q2_alone() {
+    let side = 32;
+    let mut agent = tiny(side, 8, 0);
+    let batch = four_grasps(side);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(0);
+    let l2 = agent.loss(&batch, &mut rng).unwrap().1.l2;
+    let before = agent.q2_loss(&batch).unwrap().double_value(&[]);
+    assert!((before - l2).abs() < 1e-6, "q2's loss {before} vs the joint L2 {l2}");
+    let q1_vars = |a: &Agent| a.q1.var_store().variables().into_iter().map(|(n, t)| (n, t.copy())).collect::<std::collections::BTreeMap<_, _>>();
+    let q1_before = q1_vars(&agent);
+    agent.opt2.lr = 1e-3;
+    for _ in 0..150 {
+        agent.q2_step(&batch).unwrap();
+    }
+    let after = agent.q2_loss(&batch).unwrap().double_value(&[]);
+    assert!(after < 0.5 * before, "q2's loss {before} -> {after}");
+    let q1_after = q1_vars(&agent);
+    assert!(q1_before.len() == q1_after.len() && q1_before.iter().zip(&q1_after).all(|((n, a), (m, b))| n == m && a.equal(b)), "q1 must not change");
 }

@@ -9,7 +9,7 @@ use tch::Device;
 fn tiny_run(grasps: usize) -> RunConfig {
     let mut l = LearnerConfig::fast();
     l.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 1, 1, 1], kernel: 3, head_channels: 0 };
-    l.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 32, primitives: 1 };
+    l.q2 = Q2Config { rotations: 16, fields: vec![1, 1], first_kernel: 5, block_kernel: 3, crop: 32, primitives: 1, aux_outputs: 0 };
     l.agent.random_grasps = 3;
     l.agent.training_offset = 3;
     l.agent.boltzmann_pixels = 2;
@@ -144,7 +144,7 @@ fn adaptation_during_evaluation_is_undone() {
     let mut rng = learner::train::stream(1, 2, 3);
     // One SGD step moves the weights; restoring the snapshot moves them back.
     let mut r2 = learner::train::stream(4, 5, 6);
-    let s = learner::replay::Sample { heightmap: vec![0.01; 128 * 128], row: 64, col: 64, angle: 1, reward: 0.0 };
+    let s = learner::replay::Sample { heightmap: vec![0.01; 128 * 128], row: 64, col: 64, angle: 1, reward: 0.0, outcome: None };
     t.agent.sgd_step(&[s.clone(), s], &mut r2).unwrap();
     assert_ne!(q1_weights(&t), before);
     t.agent.restore(&snap);
