@@ -50,5 +50,14 @@ test -s "$run_dir/curve.png" || { echo "train: no curve.png" >&2; exit 1; }
 "$ROOT/symgrasp" eval --run "$run_dir" --grasps 5 --json | grep -q '"success_rate"' || { echo "eval: no success_rate" >&2; exit 1; }
 "$ROOT/symgrasp" eval --run "$run_dir" --grasps 5 --ensemble --json | grep -q '"success_rate"' || { echo "eval --ensemble: no success_rate" >&2; exit 1; }
 echo "symgrasp train (kill -9 + --resume) / eval: ok"
+# The auxiliary outcome heads and extra q2 steps, end to end: they train (a non-zero
+# auxiliary loss is logged) and the run evaluates.
+aux_dir="$(dirname "$run_dir")/aux"
+"$ROOT/symgrasp" --threads 2 train --grasps 12 --eval-every 12 --eval-grasps 3 --seed 3 \
+  --learner-config "$ROOT/scripts/testdata/tiny-aux-learner.toml" --out "$aux_dir" --no-progress > /dev/null 2>&1
+grep -Eq '"aux":(0\.0*[1-9]|[1-9])' "$aux_dir/grasps.jsonl" \
+  || { echo "train with aux_outcome_weight: no auxiliary loss logged" >&2; exit 1; }
+"$ROOT/symgrasp" eval --run "$aux_dir" --grasps 3 --json | grep -q '"success_rate"' || { echo "eval (aux run): no success_rate" >&2; exit 1; }
+echo "symgrasp train with the auxiliary heads and q2 steps: ok"
 # one closing summary over all test binaries (cargo's own last line is the doc-test binary's)
 awk '/^test result:/ { p += $4; f += $6; s += $8 } END { printf "tests: %d passed, %d failed, %d skipped\n", p, f, s }' "$log"

@@ -440,17 +440,12 @@ impl Agent {
         let idx: Vec<i64> = batch.iter().map(|s| (s.row * n + s.col) as i64).collect();
         let idx_t = Tensor::from_slice(&idx).to_device(self.device).view([-1, 1]);
         let q1_pred_logit = q1_logit.gather(1, &idx_t, false).view([-1]);
-        let pix: Vec<(usize, usize, usize)> = batch.iter().enumerate().map(|(i, s)| (i, s.row, s.col)).collect();
-        // One q2 pass gives primitive 0 (the Q values) and the auxiliary heads after the primitives.
-        let q2_out = self.q2.forward_logits(&(self.crops(&hm, &pix) * self.cfg.input_scale))?; // (B, outputs, angles)
+        let (q2_out, ang_t, r) = self.q2_outputs(&hm, batch)?;
         let q2_all_logit = q2_out.select(1, 0); // (B, angles)
         let q2_all = q2_all_logit.sigmoid();
-        let ang: Vec<i64> = batch.iter().map(|s| s.angle as i64).collect();
-        let ang_t = Tensor::from_slice(&ang).to_device(self.device).view([-1, 1]);
         let q2_pred_logit = q2_all_logit.gather(1, &ang_t, false).view([-1]);
         let q2_pred = q2_pred_logit.sigmoid();
         let rewards: Vec<f32> = batch.iter().map(|s| s.reward).collect();
-        let r = Tensor::from_slice(&rewards).to_device(self.device);
         let term = |logit: &Tensor, t: &Tensor| self.term(logit, t);
 
         let l2 = term(&q2_pred_logit, &r);
@@ -527,16 +522,21 @@ impl Agent {
     /// gradients attached: what `q2_step` trains on.
     pub fn q2_loss(&self, batch: &[Sample]) -> Result<Tensor> {
         let maps: Vec<&[f32]> = batch.iter().map(|s| s.heightmap.as_slice()).collect();
-        let hm = self.heightmaps(&maps);
+        let (q2_out, ang_t, r) = self.q2_outputs(&self.heightmaps(&maps), batch)?;
+        let l2 = self.term(&q2_out.select(1, 0).gather(1, &ang_t, false).view([-1]), &r);
+        Ok(l2 + self.aux_loss(&q2_out, &ang_t, batch) * self.cfg.agent.aux_outcome_weight)
+    }
+
+    /// q2's logits at a batch's grasp pixels (B, primitives + aux outputs, angles): one pass
+    /// gives primitive 0 (the Q values) and the auxiliary heads; with the executed angles
+    /// (B, 1) and the rewards (B).
+    fn q2_outputs(&self, hm: &Tensor, batch: &[Sample]) -> Result<(Tensor, Tensor, Tensor)> {
         let pix: Vec<(usize, usize, usize)> = batch.iter().enumerate().map(|(i, s)| (i, s.row, s.col)).collect();
-        let q2_out = self.q2.forward_logits(&(self.crops(&hm, &pix) * self.cfg.input_scale))?;
+        let q2_out = self.q2.forward_logits(&(self.crops(hm, &pix) * self.cfg.input_scale))?;
         let ang: Vec<i64> = batch.iter().map(|s| s.angle as i64).collect();
         let ang_t = Tensor::from_slice(&ang).to_device(self.device).view([-1, 1]);
-        let pred = q2_out.select(1, 0).gather(1, &ang_t, false).view([-1]);
         let rewards: Vec<f32> = batch.iter().map(|s| s.reward).collect();
-        let r = Tensor::from_slice(&rewards).to_device(self.device);
-        let l2 = self.term(&pred, &r);
-        Ok(l2 + self.aux_loss(&q2_out, &ang_t, batch) * self.cfg.agent.aux_outcome_weight)
+        Ok((q2_out, ang_t, Tensor::from_slice(&rewards).to_device(self.device)))
     }
 
     /// One extra SGD step for q2 alone (`agent.q2_extra_steps`): L2 and the auxiliary heads,
