@@ -199,7 +199,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         cfg.learner.agent.rerank_pixels = k;
     }
     if let Some(on) = args.ensemble {
-        cfg.learner.agent.ensemble = if on { Ensemble::Always } else { Ensemble::Off };
+        cfg.learner.agent.ensemble = Ensemble::from_switch(on);
     }
     let view = cfg.sim.view;
     let mut agent = Agent::new(&cfg.learner, view.pixels, view.action_border, device(&args.device)?)?.with_sim_rules(&cfg.sim)?;

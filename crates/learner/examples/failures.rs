@@ -22,14 +22,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     env.reset(ep)?;
     let side = view.pixels as i64;
     for _ in 0..n {
-        if env.done().is_some() {
-            ep += 1;
-            env.reset(ep)?;
-        }
-        let obs = env.observe().clone();
-        let left = env.objects_left();
-        let mask = env.action_mask();
-        let c = agent.select(&obs.heightmap.data, &mask, cfg.agent.test_tau, false, &mut rng)?;
+        let common::TestChoice { obs, left, choice: c, .. } = common::next_test_choice(&mut env, &mut agent, &mut rng, &mut ep)?;
         let o = env.step(GraspAction::at_pixel(c.row, c.col, c.angle, agent.angles()))?;
         let mut hp = Vec::new();
         let mut ip = Vec::new();

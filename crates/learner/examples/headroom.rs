@@ -28,14 +28,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // Within-pixel ranking: q2 of a lifting angle above q2 of a failing one.
     let (mut q2_scores, mut q2_labels) = (Vec::new(), Vec::new());
     for _ in 0..n {
-        if env.done().is_some() {
-            ep += 1;
-            env.reset(ep)?;
-        }
-        let obs = env.observe().clone();
-        let left = env.objects_left();
-        let mask = env.action_mask();
-        let c = agent.select(&obs.heightmap.data, &mask, cfg.agent.test_tau, false, &mut rng)?;
+        let common::TestChoice { obs, mask, left, choice: c } = common::next_test_choice(&mut env, &mut agent, &mut rng, &mut ep)?;
         let under = *obs.ids.get(c.row, c.col);
         let target = env.scene().objects.iter().find(|o| o.id == under).map(|o| o.name.clone());
         let chosen = GraspAction::at_pixel(c.row, c.col, c.angle, angles);

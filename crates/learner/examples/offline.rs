@@ -80,7 +80,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let hm = env.observe().heightmap.data.clone();
         let mask = env.action_mask();
         let c = agent.select(&hm, &mask, 1.0, true, &mut rng)?;
-        let o = env.step(GraspAction { row: c.row as f32, col: c.col as f32, theta: c.angle as f32 * std::f32::consts::PI / 8.0 })?;
+        let o = env.step(GraspAction::at_pixel(c.row, c.col, c.angle, agent.angles()))?;
         grasps.push(Grasp { heightmap: hm, side: view.pixels, row: c.row, col: c.col, angle: c.angle, reward: o.reward, outcome: Some(learner::replay::Outcome::from(&o)) });
     }
     let (train, held) = grasps.split_at(ntrain);

@@ -251,7 +251,13 @@ impl Agent {
 
     /// The logits behind `q2_values`.
     pub fn q2_logits(&self, crops: &Tensor) -> Result<Tensor> {
-        Ok(self.q2.forward_logits(&(crops * self.cfg.input_scale))?.select(1, 0))
+        Ok(self.q2_output_logits(crops)?.select(1, 0))
+    }
+
+    /// All of q2's outputs for crops as `crops` makes them (N, primitives + aux outputs,
+    /// angles): primitive 0 is `q2_logits`, the auxiliary outcome heads follow the primitives.
+    pub fn q2_output_logits(&self, crops: &Tensor) -> Result<Tensor> {
+        Ok(self.q2.forward_logits(&(crops * self.cfg.input_scale))?)
     }
 
     /// Marks the following choices as test choices (evaluation) or not (training), which
@@ -446,9 +452,7 @@ impl Agent {
         let q2_pred_logit = q2_all_logit.gather(1, &ang_t, false).view([-1]);
         let q2_pred = q2_pred_logit.sigmoid();
         let rewards: Vec<f32> = batch.iter().map(|s| s.reward).collect();
-        let term = |logit: &Tensor, t: &Tensor| self.term(logit, t);
-
-        let l2 = term(&q2_pred_logit, &r);
+        let l2 = self.term(&q2_pred_logit, &r);
         // L1': successes towards r; failures towards the best other angle of the current q2.
         let success: Vec<bool> = rewards.iter().map(|&v| v > 0.0).collect();
         let target = match self.cfg.agent.failure_target {
@@ -464,7 +468,7 @@ impl Agent {
             let sel: Vec<i64> = (0..b).filter(|&i| success[i] == want).map(|i| i as i64).collect();
             if !sel.is_empty() {
                 let s = Tensor::from_slice(&sel).to_device(self.device);
-                l1 = l1 + term(&q1_pred_logit.index_select(0, &s), &target.index_select(0, &s));
+                l1 = l1 + self.term(&q1_pred_logit.index_select(0, &s), &target.index_select(0, &s));
             }
         }
         // L1'': q1 at k pixels drawn from softmax(q1) over the action region, towards max q2 there.
@@ -501,7 +505,7 @@ impl Agent {
             })?;
             let flat_t = Tensor::from_slice(&flat).to_device(self.device);
             let pred = q_reg_logit.view([-1]).index_select(0, &flat_t);
-            lb = term(&pred, &targets);
+            lb = self.term(&pred, &targets);
         }
         let w_aux = self.cfg.agent.aux_outcome_weight;
         let aux = self.aux_loss(&q2_out, &ang_t, batch);
@@ -532,7 +536,7 @@ impl Agent {
     /// (B, 1) and the rewards (B).
     fn q2_outputs(&self, hm: &Tensor, batch: &[Sample]) -> Result<(Tensor, Tensor, Tensor)> {
         let pix: Vec<(usize, usize, usize)> = batch.iter().enumerate().map(|(i, s)| (i, s.row, s.col)).collect();
-        let q2_out = self.q2.forward_logits(&(self.crops(hm, &pix) * self.cfg.input_scale))?;
+        let q2_out = self.q2_output_logits(&self.crops(hm, &pix))?;
         let ang: Vec<i64> = batch.iter().map(|s| s.angle as i64).collect();
         let ang_t = Tensor::from_slice(&ang).to_device(self.device).view([-1, 1]);
         let rewards: Vec<f32> = batch.iter().map(|s| s.reward).collect();
@@ -568,8 +572,11 @@ impl Agent {
     /// nothing; grasps with a recorded outcome only. Zero when the heads are off.
     fn aux_loss(&self, q2_out: &Tensor, ang_t: &Tensor, batch: &[Sample]) -> Tensor {
         let mut aux = Tensor::zeros([], (Kind::Float, self.device));
+        if self.cfg.agent.aux_outcome_weight <= 0.0 {
+            return aux;
+        }
         let known: Vec<i64> = (0..batch.len()).filter(|&i| batch[i].outcome.is_some()).map(|i| i as i64).collect();
-        if self.cfg.agent.aux_outcome_weight <= 0.0 || known.is_empty() {
+        if known.is_empty() {
             return aux;
         }
         let known_t = Tensor::from_slice(&known).to_device(self.device);

@@ -136,6 +136,17 @@ pub enum Ensemble {
     Always,
 }
 
+impl Ensemble {
+    /// The setting a plain on/off switch means: every choice, or none.
+    pub fn from_switch(on: bool) -> Ensemble {
+        if on {
+            Ensemble::Always
+        } else {
+            Ensemble::Off
+        }
+    }
+}
+
 /// How `agent.ensemble` may be written: a name, or (as run folders of the first version
 /// wrote it) a boolean, true meaning every choice.
 #[derive(Deserialize)]
@@ -149,7 +160,7 @@ impl TryFrom<EnsembleSetting> for Ensemble {
     type Error = String;
     fn try_from(v: EnsembleSetting) -> std::result::Result<Self, String> {
         match v {
-            EnsembleSetting::Switch(on) => Ok(if on { Ensemble::Always } else { Ensemble::Off }),
+            EnsembleSetting::Switch(on) => Ok(Ensemble::from_switch(on)),
             EnsembleSetting::Name(n) => match n.as_str() {
                 "off" => Ok(Ensemble::Off),
                 "test" => Ok(Ensemble::Test),

@@ -48,8 +48,13 @@ impl Outcome {
     fn code(o: Option<Outcome>) -> i64 {
         o.map_or(-1, |o| o.blocked as i64 | (o.closed_empty as i64) << 1)
     }
-    fn from_code(c: i64) -> Option<Outcome> {
-        (0..4).contains(&c).then(|| Outcome { blocked: c & 1 != 0, closed_empty: c & 2 != 0 })
+    /// The inverse of `code`; None for a value no buffer writes.
+    fn from_code(c: i64) -> Option<Option<Outcome>> {
+        match c {
+            -1 => Some(None),
+            0..=3 => Some(Some(Outcome { blocked: c & 1 != 0, closed_empty: c & 2 != 0 })),
+            _ => None,
+        }
     }
 }
 
@@ -190,7 +195,7 @@ impl ReplayBuffer {
                 col: ints[i * 4 + 1] as usize,
                 angle: ints[i * 4 + 2] as usize,
                 reward: *r,
-                outcome: Outcome::from_code(outcomes[i]),
+                outcome: Outcome::from_code(outcomes[i]).ok_or_else(|| format!("buffer: grasp {i} has outcome code {}, not -1..3", outcomes[i]))?,
             });
             offset = end;
         }

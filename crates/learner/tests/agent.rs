@@ -273,6 +273,14 @@ fn replay_prioritises_the_newest_failure() {
     let old: Vec<_> = buf.to_tensors().into_iter().filter(|(n, _)| n != "outcomes").collect();
     let back = ReplayBuffer::from_tensors(&old).unwrap();
     assert!(back.sample(&mut r1, 8, 0, 8).iter().all(|s| s.outcome.is_none()));
+    // A corrupt outcome code is refused by name, not read as unknown.
+    let bad: Vec<_> = buf
+        .to_tensors()
+        .into_iter()
+        .map(|(n, t)| if n == "outcomes" { (n, t.fill(7)) } else { (n, t) })
+        .collect();
+    let err = ReplayBuffer::from_tensors(&bad).unwrap_err();
+    assert!(err.contains("outcome code 7"), "{err}");
 }
 
 /// The auxiliary outcome heads: their term is the cross-entropy of q2's outputs after the
@@ -298,7 +306,7 @@ fn auxiliary_outcome_heads_match_hand_computation() {
     let bce = |l: f64, y: f64| l.max(0.0) - l * y + (-l.abs()).exp().ln_1p();
     let head_logits = |agent: &Agent, s: &Sample| {
         let hm = agent.heightmaps(&[s.heightmap.as_slice()]);
-        let out = agent.q2.forward_logits(&(agent.crops(&hm, &[(0, s.row, s.col)]) * agent.cfg.input_scale)).unwrap();
+        let out = agent.q2_output_logits(&agent.crops(&hm, &[(0, s.row, s.col)])).unwrap();
         (values(&out.select(1, 1))[s.angle], values(&out.select(1, 2))[s.angle])
     };
     let known: Vec<&Sample> = batch.iter().filter(|s| s.outcome.is_some()).collect();

@@ -32,6 +32,29 @@ pub fn trained_agent(cfg: &LearnerConfig, env: &BinPickingEnv, q1: &str, q2: &st
     Ok(agent)
 }
 
+/// The next greedy test grasp's choice: starts the next test episode (numbered on from
+/// `*episode`) when the last one has ended, then chooses at τ_test on the scene as it is.
+/// Returns the observation and the action mask it chose on, the objects left and the choice.
+pub fn next_test_choice(env: &mut BinPickingEnv, agent: &mut Agent, rng: &mut rand::rngs::StdRng, episode: &mut u64) -> Res<TestChoice> {
+    if env.done().is_some() {
+        *episode += 1;
+        env.reset(*episode)?;
+    }
+    let obs = env.observe().clone();
+    let mask = env.action_mask();
+    let tau = agent.cfg.agent.test_tau;
+    let choice = agent.select(&obs.heightmap.data, &mask, tau, false, rng)?;
+    Ok(TestChoice { obs, mask, left: env.objects_left(), choice })
+}
+
+/// What `next_test_choice` chose on, and what it chose.
+pub struct TestChoice {
+    pub obs: sim::Observation,
+    pub mask: sim::Grid<bool>,
+    pub left: usize,
+    pub choice: learner::Choice,
+}
+
 /// The default scene, with OBJECTS_DIR's meshes when a path (not "-") is given.
 pub fn default_env(objects: Option<&String>) -> Res<BinPickingEnv> {
     let objects = objects.filter(|s| *s != "-").map(std::path::PathBuf::from);
