@@ -108,7 +108,7 @@ pub fn run(as_json: bool) -> Result<()> {
     let (c8e, c8p) = interpolated(8)?;
     let out = json!({
         "max_rel_error_exact": max_err,
-        "exact_errors": parts,
+        "exact_errors": parts.clone(),
         "basis_sizes": sizes,
         "paper_q1_params": q1,
         "paper_q2_params": q2,
@@ -122,6 +122,14 @@ pub fn run(as_json: bool) -> Result<()> {
     } else {
         println!("{}", serde_json::to_string_pretty(&out)?);
     }
-    anyhow::ensure!(max_err <= 1e-5, "exact equivariance error {max_err:e} exceeds 1e-5");
+    // One layer is held to 1e-5. The paper's whole networks are held to 1e-4: f32 rounding
+    // through their depth alone reads 6e-6 to 1.2e-5, by CPU and thread count (1.09e-5 for q1
+    // on an AVX2-only EPYC), while a broken symmetry is O(0.1) (`tests/networks.rs` uses the
+    // same bound).
+    let part = |k: &str| parts.get(k).and_then(Value::as_f64).unwrap_or(f64::INFINITY);
+    let layers = part("layers");
+    anyhow::ensure!(layers <= 1e-5, "a layer's exact equivariance error {layers:e} exceeds 1e-5");
+    let nets = part("paper_q1").max(part("paper_q2"));
+    anyhow::ensure!(nets <= 1e-4, "the paper networks' exact equivariance error {nets:e} exceeds 1e-4");
     Ok(())
 }

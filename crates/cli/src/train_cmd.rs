@@ -29,7 +29,7 @@ fn device(name: &str) -> Result<Device> {
 
 #[derive(Args, Debug)]
 pub struct TrainArgs {
-    /// network and agent preset: fast (default) or paper
+    /// network and agent preset: fast (default), lite (fast at a quarter of the paper's fields, for CPUs without bf16) or paper
     #[arg(long, default_value = "fast")]
     pub preset: String,
     /// TOML file overriding learner settings (fields of the preset)

@@ -1,4 +1,4 @@
-//! The learner's settings: networks, agent and training, with the two presets.
+//! The learner's settings: networks, agent and training, with the presets (`fast`, `lite`, `paper`).
 //! Every switch of the paper's method is here, so each ablation is a config change.
 
 use serde::{Deserialize, Serialize};
@@ -323,11 +323,29 @@ impl LearnerConfig {
         }
     }
 
+    /// `fast` at a quarter of the paper's fields, for CPUs without native bf16 (AVX2 and
+    /// AVX-512 machines without AMX), where `fast`'s f32 convolutions cost ~4 s per training
+    /// grasp: the same structure and agent with q1 [4, 8, 16, 32], q2 [2, 4, 8, 16] and 3×3
+    /// kernels in q2's first block (its 32×32 stage held most of q2's arithmetic), which fits
+    /// the 1 s per grasp budget there, at a cost in success measured in the README ("A preset
+    /// for CPUs without bf16"). Adam's rate sits between `fast`'s 3e-4 (1.8 M parameters) and
+    /// the stop-16 size's 1e-3 (83 k): these are 0.44 M.
+    pub fn lite() -> Self {
+        let mut c = Self::fast();
+        c.preset = "lite".into();
+        c.q1.fields = vec![4, 8, 16, 32];
+        c.q2.fields = vec![2, 4, 8, 16];
+        c.q2.block_kernel = 3;
+        c.agent.lr = 5e-4;
+        c
+    }
+
     pub fn preset(name: &str) -> Result<Self> {
         match name {
             "fast" => Ok(Self::fast()),
+            "lite" => Ok(Self::lite()),
             "paper" => Ok(Self::paper()),
-            other => Err(LearnError::Config(format!("unknown preset {other:?} (fast, paper)"))),
+            other => Err(LearnError::Config(format!("unknown preset {other:?} (fast, lite, paper)"))),
         }
     }
 

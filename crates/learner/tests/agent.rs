@@ -602,10 +602,10 @@ fn centred_q1_input_ignores_a_constant_offset() {
     assert!((shift - 0.02 * cfg.input_scale).abs() < 1e-4, "uncentred input moved by {shift}");
 }
 
-/// The `fast` q1 starts with every ReLU'd stage more than 5 % active on a simulated scene, for
-/// any seed: with two stem fields, a two-scalar head and raw heights, some initialisations
-/// started (and stayed, for hundreds of grasps) with a stage passing nothing on and a constant
-/// Q map.
+/// The `fast` and `lite` q1s start with every ReLU'd stage more than 5 % active on a
+/// simulated scene, for any seed: with two stem fields, a two-scalar head and raw heights,
+/// some initialisations started (and stayed, for hundreds of grasps) with a stage passing
+/// nothing on and a constant Q map.
 #[test]
 fn fast_q1_starts_with_no_dead_stage() {
     use sim::GraspEnv;
@@ -613,12 +613,14 @@ fn fast_q1_starts_with_no_dead_stage() {
     env.reset(5).unwrap();
     let side = env.view().pixels;
     let border = env.view().action_border;
-    for seed in 0..8 {
-        let agent = seeded_agent(seed, &LearnerConfig::fast(), side, border).unwrap();
-        let hm = agent.heightmaps(&[env.observe().heightmap.data.as_slice()]);
-        let activity = agent.q1.stage_activity(&agent.q1_input(&hm)).unwrap();
-        for (stage, active) in &activity {
-            assert!(*active > 0.05, "seed {seed}: q1 stage {stage} is only {active} active: {activity:?}");
+    for cfg in [LearnerConfig::fast(), LearnerConfig::lite()] {
+        for seed in 0..8 {
+            let agent = seeded_agent(seed, &cfg, side, border).unwrap();
+            let hm = agent.heightmaps(&[env.observe().heightmap.data.as_slice()]);
+            let activity = agent.q1.stage_activity(&agent.q1_input(&hm)).unwrap();
+            for (stage, active) in &activity {
+                assert!(*active > 0.05, "{} seed {seed}: q1 stage {stage} is only {active} active: {activity:?}", cfg.preset);
+            }
         }
     }
 }
@@ -638,11 +640,21 @@ fn reranking_picks_q2s_best_among_q1s_best_pixels() {
     for &p in &pixels {
         mask[p] = true;
     }
-    let probe = seeded_agent(3, &cfg, side, 8).unwrap();
-    let hm = probe.heightmaps(&[&map]);
-    let q1 = values(&probe.q1_map(&hm).unwrap().view([-1]));
-    let mut by_q1: Vec<(usize, usize)> = pixels.to_vec();
-    by_q1.sort_by(|a, b| q1[b.0 * side + b.1].total_cmp(&q1[a.0 * side + a.1]));
+    // The first initialisation whose q1 separates the 8 pixels: q1 is tiny, and where one of
+    // its units is dead several pixels read exactly 0.5, a tie that the draw may break either
+    // way. (A seed does not give the same initialisation on every CPU: seed 3 separates them
+    // on the AMX machines this test was written on and ties six pixels on an AVX2-only EPYC,
+    // so the seed is searched, not fixed.)
+    let separated = |seed: i64| {
+        let probe = seeded_agent(seed, &cfg, side, 8).unwrap();
+        let hm = probe.heightmaps(&[&map]);
+        let q1 = values(&probe.q1_map(&hm).unwrap().view([-1]));
+        let mut by_q1: Vec<(usize, usize)> = pixels.to_vec();
+        by_q1.sort_by(|a, b| q1[b.0 * side + b.1].total_cmp(&q1[a.0 * side + a.1]));
+        let gap = by_q1.windows(2).map(|w| q1[w[0].0 * side + w[0].1] - q1[w[1].0 * side + w[1].1]).fold(f64::INFINITY, f64::min);
+        (gap > 1e-5).then_some((seed, probe, hm, by_q1))
+    };
+    let (seed, probe, hm, by_q1) = (3..40).find_map(separated).expect("no initialisation of 37 separates the pixels by q1");
     let px: Vec<(usize, usize, usize)> = by_q1.iter().map(|&(r, c)| (0, r, c)).collect();
     let q2 = values(&probe.q2_values(&probe.crops(&hm, &px)).unwrap()); // (8 pixels × 8 angles)
     let best_among = |k: usize| -> ((usize, usize), usize) {
@@ -652,7 +664,7 @@ fn reranking_picks_q2s_best_among_q1s_best_pixels() {
     let mut chosen = vec![];
     for k in [0, 3, 8] {
         cfg.agent.rerank_pixels = k;
-        let mut agent = seeded_agent(3, &cfg, side, 8).unwrap();
+        let mut agent = seeded_agent(seed, &cfg, side, 8).unwrap();
         let mut rng = rand::rngs::StdRng::seed_from_u64(k as u64);
         let ch = agent.select(&map, &mask, 1e-7, false, &mut rng).unwrap();
         let (want_px, want_angle) = best_among(k.max(1));
@@ -667,14 +679,14 @@ fn reranking_picks_q2s_best_among_q1s_best_pixels() {
     assert!(chosen.windows(2).any(|w| (w[0].row, w[0].col, w[0].angle) != (w[1].row, w[1].col, w[1].angle)), "reranking never changed the choice: {chosen:?}");
     // At a working temperature every draw stays on the mask.
     cfg.agent.rerank_pixels = 4;
-    let mut agent = seeded_agent(3, &cfg, side, 8).unwrap();
+    let mut agent = seeded_agent(seed, &cfg, side, 8).unwrap();
     let mut rng = rand::rngs::StdRng::seed_from_u64(9);
     for _ in 0..20 {
         let ch = agent.select(&map, &mask, 0.01, false, &mut rng).unwrap();
         assert!(mask[(ch.row, ch.col)]);
     }
     cfg.agent.rerank_pixels = 10_000;
-    let err = seeded_agent(3, &cfg, side, 8).err().expect("10 000 crops per choice must be refused").to_string();
+    let err = seeded_agent(seed, &cfg, side, 8).err().expect("10 000 crops per choice must be refused").to_string();
     assert!(err.contains("rerank_pixels"), "{err}");
 }
 

@@ -249,3 +249,28 @@ fn precision_defaults_to_f32_for_old_configs() {
     let bad = learner::LearnerConfig::fast().with_overrides("precision = \"fp8\"\n");
     assert!(bad.is_err_and(|e| e.to_string().contains("fp8")));
 }
+
+/// Every preset is found by name and valid for the simulator's 128-px view; `lite` is `fast`
+/// with narrower networks (a third of `fast`'s parameters or fewer) and the same agent
+/// switches; an unknown name is refused with the names there are.
+#[test]
+fn presets_by_name() {
+    use learner::LearnerConfig;
+    for name in ["fast", "lite", "paper"] {
+        let c = LearnerConfig::preset(name).unwrap();
+        assert_eq!(c.preset, name);
+        c.validate(128).unwrap();
+    }
+    let (fast, lite) = (LearnerConfig::fast(), LearnerConfig::lite());
+    let params = |c: &LearnerConfig| {
+        let q1 = Q1Net::new(&c.q1, Device::Cpu, ConvMode::Equivariant).unwrap();
+        let q2 = Q2Net::new(&c.q2, Device::Cpu, ConvMode::Equivariant).unwrap();
+        (q1.num_params(), q2.num_params())
+    };
+    let ((f1, f2), (l1, l2)) = (params(&fast), params(&lite));
+    assert!(3 * l1 <= f1 && 3 * l2 <= f2, "lite {l1} / {l2} against fast {f1} / {f2}");
+    assert_eq!((lite.agent.loss, lite.agent.boltzmann_region, lite.agent.prioritise_failures), (fast.agent.loss, fast.agent.boltzmann_region, fast.agent.prioritise_failures));
+    assert_eq!((lite.q1_downsample, lite.q1_centre_input, lite.precision), (fast.q1_downsample, fast.q1_centre_input, fast.precision));
+    let err = LearnerConfig::preset("tiny").unwrap_err().to_string();
+    assert!(err.contains("tiny") && err.contains("lite") && err.contains("paper"), "{err}");
+}
