@@ -450,9 +450,10 @@ impl R2Conv {
                     // oneDNN runs these bf16 convolutions 3.6× faster channels-last than on NCHW
                     // tensors, which it reorders on every call; the output stays channels-last,
                     // and so does everything pointwise after it, so only a network's input is
-                    // copied. (f32 stays NCHW: channels-last is 1.5× faster there too, but its
-                    // other summation order took the paper q2's exact equivariance error from
-                    // 6e-6 to 2.7e-5, over the library's 1e-5.) The output stays bf16: the next
+                    // copied. (f32 stays NCHW: channels-last was 1.5× faster there too on an
+                    // AMX machine, but its other summation order took the paper q2's exact
+                    // equivariance error from 6e-6 to 2.7e-5, and on an AVX2-only CPU it made
+                    // a `fast` training grasp slower, 4569 against ~4100 ms.) The output stays bf16: the next
                     // layer would round it again anyway, and the two casts around every
                     // convolution cost as much as a convolution itself.
                     let bf = |t: &Tensor| channels_last(&t.to_kind(Kind::BFloat16));
