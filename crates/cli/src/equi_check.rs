@@ -24,10 +24,16 @@ fn field_types(g: &Group) -> Result<Vec<FieldType>> {
     ])
 }
 
-/// Worst exact error over conv layers (all field-type pairs), pointwise layers, and networks.
-fn exact_errors() -> Result<(f64, Map<String, Value>)> {
+/// Worst exact (grid-rotation) equivariance errors, relative to the output's size.
+struct ExactErrors {
+    /// over conv layers (all field-type pairs) and pointwise layers
+    layers: f64,
+    paper_q1: f64,
+    paper_q2: f64,
+}
+
+fn exact_errors() -> Result<ExactErrors> {
     tch::manual_seed(0);
-    let mut parts = Map::new();
     let mut worst_layers: f64 = 0.0;
     for g in [Group::cyclic(4)?, Group::dihedral(4)?, Group::cyclic(16)?] {
         let types = field_types(&g)?;
@@ -50,13 +56,11 @@ fn exact_errors() -> Result<(f64, Map<String, Value>)> {
             worst_layers = worst_layers.max(e);
         }
     }
-    parts.insert("layers".into(), json!(worst_layers));
     let q1 = Q1Net::new(&Q1Config::paper(), Device::Cpu, ConvMode::Equivariant)?;
     let d4 = Group::dihedral(4)?;
     let t = FieldType::trivial(&d4, 1)?;
     let x = Tensor::rand([1, 1, 32, 32], (Kind::Float, Device::Cpu)) * 0.1;
     let e1 = tch::no_grad(|| exact_equivariance_error(&t, &t, &x, &|x| Ok(q1.forward(x)?)))?;
-    parts.insert("paper_q1".into(), json!(e1));
     let q2 = Q2Net::new(&Q2Config::paper(), Device::Cpu, ConvMode::Equivariant)?;
     let x = Tensor::rand([2, 1, 32, 32], (Kind::Float, Device::Cpu)) * 0.1;
     let e2 = tch::no_grad(|| -> Result<f64> {
@@ -67,8 +71,7 @@ fn exact_errors() -> Result<(f64, Map<String, Value>)> {
         }
         Ok(w)
     })?;
-    parts.insert("paper_q2".into(), json!(e2));
-    Ok((worst_layers.max(e1).max(e2), parts))
+    Ok(ExactErrors { layers: worst_layers, paper_q1: e1, paper_q2: e2 })
 }
 
 fn basis_sizes() -> Result<Map<String, Value>> {
@@ -100,15 +103,15 @@ fn interpolated(n: usize) -> Result<(f64, f64)> {
 }
 
 pub fn run(as_json: bool) -> Result<()> {
-    let (max_err, parts) = exact_errors()?;
+    let exact = exact_errors()?;
     let sizes = basis_sizes()?;
     let q1 = Q1Net::new(&Q1Config::paper(), Device::Cpu, ConvMode::Equivariant)?.num_params();
     let q2 = Q2Net::new(&Q2Config::paper(), Device::Cpu, ConvMode::Equivariant)?.num_params();
     let (c16e, c16p) = interpolated(16)?;
     let (c8e, c8p) = interpolated(8)?;
     let out = json!({
-        "max_rel_error_exact": max_err,
-        "exact_errors": parts.clone(),
+        "max_rel_error_exact": exact.layers.max(exact.paper_q1).max(exact.paper_q2),
+        "exact_errors": {"layers": exact.layers, "paper_q1": exact.paper_q1, "paper_q2": exact.paper_q2},
         "basis_sizes": sizes,
         "paper_q1_params": q1,
         "paper_q2_params": q2,
@@ -126,10 +129,9 @@ pub fn run(as_json: bool) -> Result<()> {
     // through their depth alone reads 6e-6 to 1.2e-5, by CPU and thread count (1.09e-5 for q1
     // on an AVX2-only EPYC), while a broken symmetry is O(0.1) (`tests/networks.rs` uses the
     // same bound).
-    let part = |k: &str| parts.get(k).and_then(Value::as_f64).unwrap_or(f64::INFINITY);
-    let layers = part("layers");
+    let layers = exact.layers;
     anyhow::ensure!(layers <= 1e-5, "a layer's exact equivariance error {layers:e} exceeds 1e-5");
-    let nets = part("paper_q1").max(part("paper_q2"));
+    let nets = exact.paper_q1.max(exact.paper_q2);
     anyhow::ensure!(nets <= 1e-4, "the paper networks' exact equivariance error {nets:e} exceeds 1e-4");
     Ok(())
 }
