@@ -345,6 +345,12 @@ impl Agent {
     /// Chooses a grasp for one heightmap. `random`: uniform over the mask (any action pixel if
     /// it is empty) and a uniform angle; else Boltzmann draws at temperature `tau`.
     pub fn select<R: Rng>(&mut self, heightmap: &[f32], mask: &Grid<bool>, tau: f64, random: bool, rng: &mut R) -> Result<Choice> {
+        self.select_tempered(heightmap, mask, tau, tau, random, rng)
+    }
+
+    /// `select` with one temperature for q1's pixel draw and another for q2's angle draw (the
+    /// paper uses one for both; `agent.train_angle_tau` sets the second in training).
+    pub fn select_tempered<R: Rng>(&mut self, heightmap: &[f32], mask: &Grid<bool>, tau: f64, angle_tau: f64, random: bool, rng: &mut R) -> Result<Choice> {
         let n = self.side;
         if heightmap.len() != n * n || mask.rows != n || mask.cols != n {
             return Err(LearnError::Config(format!("heightmap/mask must be {n}×{n}")));
@@ -398,7 +404,7 @@ impl Agent {
         self.set_eval(false);
         let q2 = q2?;
         // One draw over every (pixel, angle) pair rated: with one pixel, q2's angle draw.
-        let j = draw(rng, &q2.iter().map(|v| *v as f64 / tau).collect::<Vec<_>>());
+        let j = draw(rng, &q2.iter().map(|v| *v as f64 / angle_tau).collect::<Vec<_>>());
         let (pick, angle) = (picks[j / angles], j % angles);
         let q2 = q2[(j / angles) * angles..(j / angles + 1) * angles].to_vec();
         Ok(Choice { row: pick.0, col: pick.1, angle, q1: q1[pick.0 * n + pick.1], q2, random: false })

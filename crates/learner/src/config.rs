@@ -63,6 +63,10 @@ pub enum Exploration {
 #[serde(deny_unknown_fields, default)]
 pub struct AgentConfig {
     pub train_tau: f64,
+    /// Training temperature of q2's angle draw; `None`: `train_tau` (the paper: one for both).
+    /// q2 learns only the angles it executes, so a hotter angle draw tries the angles it ranks
+    /// second more often at the pixels q1 picks.
+    pub train_angle_tau: Option<f64>,
     pub test_tau: f64,
     /// Uniformly random actions (from the mask) for the first grasps.
     pub random_grasps: usize,
@@ -175,6 +179,7 @@ impl Default for AgentConfig {
     fn default() -> Self {
         AgentConfig {
             train_tau: 0.01,
+            train_angle_tau: None,
             test_tau: 0.002,
             random_grasps: 20,
             training_offset: 20,
@@ -361,7 +366,7 @@ impl LearnerConfig {
     pub fn validate(&self, heightmap_side: usize) -> Result<()> {
         let bad = |m: String| Err(LearnError::Config(m));
         let a = &self.agent;
-        if !(a.train_tau > 0.0 && a.test_tau > 0.0) {
+        if !(a.train_tau > 0.0 && a.test_tau > 0.0) || a.train_angle_tau.is_some_and(|t| !(t > 0.0)) {
             return bad("agent: temperatures must be > 0".into());
         }
         if a.batch == 0 || a.buffer == 0 || !(a.lr > 0.0) || a.q2_lr.is_some_and(|l| !(l > 0.0)) {

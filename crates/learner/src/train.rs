@@ -270,8 +270,8 @@ impl Trainer {
         let explore = self.explore(&mut rng);
         let greedy_eps = matches!(a.exploration, Exploration::EpsilonGreedy { .. });
         // ε-greedy agents act greedily when not exploring: a near-zero temperature.
-        let tau = if greedy_eps { 1e-6 } else { a.train_tau };
-        let choice: Choice = self.agent.select(&heightmap, &mask, tau, explore, &mut rng)?;
+        let (tau, angle_tau) = if greedy_eps { (1e-6, 1e-6) } else { (a.train_tau, a.train_angle_tau.unwrap_or(a.train_tau)) };
+        let choice: Choice = self.agent.select_tempered(&heightmap, &mask, tau, angle_tau, explore, &mut rng)?;
         let select_ms = tsel.elapsed().as_secs_f64() * 1e3;
 
         let angles = self.agent.angles();

@@ -363,6 +363,43 @@ fn selection_respects_the_mask_and_refuses_bad_input() {
     assert!(agent.select(&map[..100], &mask, 0.01, false, &mut rng).is_err());
 }
 
+/// `select_tempered` draws q2's angle at its own temperature: frozen at q2's best angle when
+/// cold, spread over all 8 when hot, at the one pixel the mask allows; a temperature that is
+/// not positive is refused in the config.
+#[test]
+fn the_angle_draw_has_its_own_temperature() {
+    let side = 32;
+    let mut agent = tiny(side, 8, 0);
+    let map = random_map(side, 1);
+    let mut mask = Grid::filled(side, side, false);
+    mask[(12, 20)] = true;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+    let mut draws = |agent: &mut Agent, angle_tau: f64| -> (std::collections::BTreeSet<usize>, Vec<f32>) {
+        let mut seen = std::collections::BTreeSet::new();
+        let mut q2 = vec![];
+        // 100 uniform draws miss one of 8 angles with probability 8·(7/8)^100 ≈ 1e-5.
+        for _ in 0..100 {
+            let ch = agent.select_tempered(&map, &mask, 0.01, angle_tau, false, &mut rng).unwrap();
+            assert_eq!((ch.row, ch.col), (12, 20));
+            seen.insert(ch.angle);
+            q2 = ch.q2;
+        }
+        (seen, q2)
+    };
+    let (cold, q2) = draws(&mut agent, 1e-9);
+    let best = (0..q2.len()).max_by(|&a, &b| q2[a].total_cmp(&q2[b])).unwrap();
+    assert!(q2.iter().filter(|&&v| v == q2[best]).count() == 1, "q2 ties at its best angle: {q2:?}");
+    assert_eq!(cold.into_iter().collect::<Vec<_>>(), vec![best], "q2 {q2:?}");
+    let (hot, _) = draws(&mut agent, 1e3);
+    assert_eq!(hot.len(), 8, "a hot angle draw reached only {hot:?}");
+
+    let mut cfg = LearnerConfig::fast();
+    cfg.agent.train_angle_tau = Some(0.0);
+    assert!(cfg.validate(128).unwrap_err().to_string().contains("temperatures"));
+    cfg.agent.train_angle_tau = Some(0.02);
+    cfg.validate(128).unwrap();
+}
+
 /// The whole pipeline is equivariant: a heightmap turned by 90° gives the turned q1 map, and
 /// q2 at the turned pixel gives the same values shifted by 4 angles (π/2).
 #[test]
