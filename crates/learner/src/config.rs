@@ -65,7 +65,9 @@ pub struct AgentConfig {
     pub train_tau: f64,
     /// Training temperature of q2's angle draw; `None`: `train_tau` (the paper: one for both).
     /// q2 learns only the angles it executes, so a hotter angle draw tries the angles it ranks
-    /// second more often at the pixels q1 picks.
+    /// second more often at the pixels q1 picks. With `rerank_pixels` it is the temperature of
+    /// the joint (pixel, angle) draw. Measured at 0.02 on `lite` (stop 23, README): slower
+    /// early, level after 600 grasps.
     pub train_angle_tau: Option<f64>,
     pub test_tau: f64,
     /// Uniformly random actions (from the mask) for the first grasps.
