@@ -32,6 +32,13 @@ struct ExactErrors {
     paper_q2: f64,
 }
 
+impl ExactErrors {
+    /// The worse of the paper's two whole networks.
+    fn networks(&self) -> f64 {
+        self.paper_q1.max(self.paper_q2)
+    }
+}
+
 fn exact_errors() -> Result<ExactErrors> {
     tch::manual_seed(0);
     let mut worst_layers: f64 = 0.0;
@@ -110,7 +117,7 @@ pub fn run(as_json: bool) -> Result<()> {
     let (c16e, c16p) = interpolated(16)?;
     let (c8e, c8p) = interpolated(8)?;
     let out = json!({
-        "max_rel_error_exact": exact.layers.max(exact.paper_q1).max(exact.paper_q2),
+        "max_rel_error_exact": exact.layers.max(exact.networks()),
         "exact_errors": {"layers": exact.layers, "paper_q1": exact.paper_q1, "paper_q2": exact.paper_q2},
         "basis_sizes": sizes,
         "paper_q1_params": q1,
@@ -131,7 +138,7 @@ pub fn run(as_json: bool) -> Result<()> {
     // same bound).
     let layers = exact.layers;
     anyhow::ensure!(layers <= 1e-5, "a layer's exact equivariance error {layers:e} exceeds 1e-5");
-    let nets = exact.paper_q1.max(exact.paper_q2);
+    let nets = exact.networks();
     anyhow::ensure!(nets <= 1e-4, "the paper networks' exact equivariance error {nets:e} exceeds 1e-4");
     Ok(())
 }

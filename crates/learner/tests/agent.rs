@@ -374,7 +374,7 @@ fn the_angle_draw_has_its_own_temperature() {
     let mut mask = Grid::filled(side, side, false);
     mask[(12, 20)] = true;
     let mut rng = rand::rngs::StdRng::seed_from_u64(5);
-    let mut draws = |agent: &mut Agent, angle_tau: f64| -> (std::collections::BTreeSet<usize>, Vec<f32>) {
+    let mut draws = |angle_tau: f64| -> (std::collections::BTreeSet<usize>, Vec<f32>) {
         let mut seen = std::collections::BTreeSet::new();
         let mut q2 = vec![];
         // 100 uniform draws miss one of 8 angles with probability 8·(7/8)^100 ≈ 1e-5.
@@ -386,11 +386,11 @@ fn the_angle_draw_has_its_own_temperature() {
         }
         (seen, q2)
     };
-    let (cold, q2) = draws(&mut agent, 1e-9);
+    let (cold, q2) = draws(1e-9);
     let best = (0..q2.len()).max_by(|&a, &b| q2[a].total_cmp(&q2[b])).unwrap();
     assert!(q2.iter().filter(|&&v| v == q2[best]).count() == 1, "q2 ties at its best angle: {q2:?}");
     assert_eq!(cold.into_iter().collect::<Vec<_>>(), vec![best], "q2 {q2:?}");
-    let (hot, _) = draws(&mut agent, 1e3);
+    let (hot, _) = draws(1e3);
     assert_eq!(hot.len(), 8, "a hot angle draw reached only {hot:?}");
 
     let mut cfg = LearnerConfig::fast();
