@@ -34,7 +34,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let pose = Pose::from_parts(Vector::new(at[0], at[1], 0.1), Rotation::from_rotation_z(y as f32 * 2.1));
             env.reset_with_objects(y as u64, &[(obj.clone(), pose, [0.8; 3], Some(sim.objects.mesh_mass))])?;
             let obs = env.observe().clone();
-            let c = agent.select(&obs.heightmap.data, &env.action_mask(), cfg.agent.test_tau, false, &mut rng)?;
+            let mask = agent.mask_of(&obs.heightmap, env.view());
+            let c = agent.select(&obs.heightmap.data, &mask, cfg.agent.test_tau, false, &mut rng)?;
             let o = env.step(GraspAction::at_pixel(c.row, c.col, c.angle, agent.angles()))?;
             let r = &o.report;
             w += r.success as usize;

@@ -46,7 +46,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     env.reset(1_000_000 + ep)?;
                 }
                 let obs = env.observe().clone();
-                let mask = env.action_mask();
+                let mask = t.agent.mask_of(&obs.heightmap, env.view());
                 let c = t.agent.select(&obs.heightmap.data, &mask, t.agent.cfg.agent.test_tau, false, &mut rng)?;
                 let theta = GraspAction::theta_of(c.angle, t.agent.angles());
                 let id = *obs.ids.get(c.row, c.col);

@@ -23,6 +23,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let side = view.pixels as i64;
     for _ in 0..n {
         let common::TestChoice { obs, left, choice: c, .. } = common::next_test_choice(&mut env, &mut agent, &mut rng, &mut ep)?;
+        // Which meshes the grasp was aimed at and which were in the tray, by name.
+        let aimed = *obs.ids.get(c.row, c.col);
+        let name_of = |id: u16| env.scene().objects.iter().find(|o| o.id == id).map(|o| o.name.clone());
+        let aimed_name = name_of(aimed);
+        let in_tray: Vec<String> = env.scene().objects.iter().map(|o| o.name.clone()).collect();
         let o = env.step(GraspAction::at_pixel(c.row, c.col, c.angle, agent.angles()))?;
         let mut hp = Vec::new();
         let mut ip = Vec::new();
@@ -39,7 +44,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "{}",
             serde_json::json!({"episode": ep, "left": left, "row": c.row, "col": c.col, "angle": c.angle, "q1": c.q1, "q2": c.q2, "success": rep.success, "object": rep.object,
                 "id": obs.ids.get(c.row, c.col), "blocked": rep.blocked, "empty": rep.closed_empty, "tz": rep.target_z, "rz": rep.reached_z,
-                "hit": rep.hit_objects, "tray": rep.hit_tray, "h": hp, "ids": ip})
+                "hit": rep.hit_objects, "aimed_name": aimed_name, "in_tray": in_tray, "tray": rep.hit_tray, "h": hp, "ids": ip})
         )?;
     }
     Ok(())

@@ -25,7 +25,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let ep = seed * 100_000 + e;
         env.reset(ep)?;
         let obs = env.observe().clone();
-        let mask = env.action_mask();
+        let mask = agent.mask_of(&obs.heightmap, env.view());
         let c = agent.select(&obs.heightmap.data, &mask, cfg.agent.test_tau, false, &mut rng)?;
         let base = GraspAction::at_pixel(c.row, c.col, c.angle, agent.angles());
         let d = deg.to_radians();

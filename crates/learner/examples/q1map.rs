@@ -45,7 +45,7 @@ fn main() -> Res<()> {
     for e in 0..episodes {
         env.reset(1_000_000 + e)?;
         let obs = env.observe().clone();
-        let mask = env.action_mask();
+        let mask = agent.mask_of(&obs.heightmap, env.view());
         let hm = agent.heightmaps(&[&obs.heightmap.data]);
         let logits = Vec::<f32>::try_from(agent.q1_logits(&hm)?.flatten(0, -1))?;
         let on: Vec<f32> = logits.iter().zip(&mask.data).filter(|(_, m)| **m).map(|(l, _)| *l).collect();

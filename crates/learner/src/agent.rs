@@ -47,8 +47,9 @@ pub struct Agent {
     /// Heightmap side and action-region border (pixels).
     pub side: usize,
     pub border: usize,
-    /// The simulator's action-mask rule (height threshold and dilation), which L1'' over the
-    /// mask must share with the environment's mask; `with_sim_rules` sets the run's.
+    /// The action-mask rule (height threshold and dilation) of choices and of L1'' over the
+    /// mask: the simulator's episode rule, with `agent.mask_dilation` in place of its dilation
+    /// when set; `with_sim_rules` sets the run's. `mask_of` applies it to a heightmap.
     pub mask: sim::config::EpisodeConfig,
     /// The simulator's grasp-height rule, which `Q2Input::MinusGraspZ` subtracts from each crop;
     /// `with_sim_rules` sets the run's (and refuses a rule other than the patch rule with it).
@@ -128,6 +129,9 @@ impl Agent {
             }
         }
         self.mask = sim.episode.clone();
+        if let Some(d) = self.cfg.agent.mask_dilation {
+            self.mask.mask_dilation = d;
+        }
         self.z_rule = sim.gripper.z_rule.clone();
         Ok(self)
     }
@@ -227,6 +231,12 @@ impl Agent {
                 crops - (z - offset).clamp_min(min)
             }
         }
+    }
+
+    /// The action mask of one observed heightmap under the agent's rule (`self.mask`): where
+    /// the agent may act. With `agent.mask_dilation` unset it is the environment's own mask.
+    pub fn mask_of(&self, heightmap: &Grid<f32>, view: &sim::View) -> Grid<bool> {
+        sim::mask::action_mask(heightmap, view, self.mask.mask_threshold, self.mask.mask_dilation)
     }
 
     /// The action mask of heightmaps (B, 1, side, side), as the simulator makes it

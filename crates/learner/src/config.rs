@@ -92,6 +92,13 @@ pub struct AgentConfig {
     pub augment_translation_std: f32,
     pub failure_target: FailureTarget,
     pub loss: LossKind,
+    /// Dilation radius (pixels) of the action mask the agent draws its pixels from and, with
+    /// `boltzmann_region = "mask"`, trains L1'' on; `None`: the simulator's episode rule (4 px,
+    /// the original's `dilation_aperture` 4). In the original it is the agent's parameter, and
+    /// its scripts sweep it. Why smaller: the 4-px disk lets the gripper centre land up to
+    /// 1.2 cm beside an object on the floor, where a greedy policy closed on nothing and, the
+    /// scene unchanged, did so again until the episode ended (stop 24, README).
+    pub mask_dilation: Option<usize>,
     /// k of L1'' (pixels drawn from softmax(q1) per sample, q1 trained towards max q2 there); 0 = off.
     pub boltzmann_pixels: usize,
     /// Where L1'' draws its pixels: the whole action region (the original) or only the action
@@ -202,6 +209,7 @@ impl Default for AgentConfig {
             loss: LossKind::Huber,
             boltzmann_pixels: 10,
             boltzmann_region: BoltzmannRegion::Action,
+            mask_dilation: None,
             q2_input: Q2Input::MinusZ,
             crop_check: true,
             rerank_pixels: 0,

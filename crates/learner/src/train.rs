@@ -266,7 +266,7 @@ impl Trainer {
         }
         let tsel = Instant::now();
         let heightmap = self.env.observe().heightmap.data.clone();
-        let mask = self.env.action_mask();
+        let mask = self.agent.mask_of(&self.env.observe().heightmap, self.env.view());
         let explore = self.explore(&mut rng);
         let greedy_eps = matches!(a.exploration, Exploration::EpsilonGreedy { .. });
         // ε-greedy agents act greedily when not exploring: a near-zero temperature.
@@ -450,7 +450,7 @@ fn evaluate_choices(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, s
             streak.new_episode();
         }
         let hm = env.observe().heightmap.data.clone();
-        let mask = env.action_mask();
+        let mask = agent.mask_of(&env.observe().heightmap, env.view());
         let c = agent.select(&hm, &mask, streak.tau, false, rng)?;
         let out = env.step(GraspAction::at_pixel(c.row, c.col, c.angle, angles))?;
         succ += out.report.success as usize;

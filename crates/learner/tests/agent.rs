@@ -515,7 +515,8 @@ fn q2_angle_shift_follows_the_grasp_angle_convention() {
     assert_eq!(argmax(&minus), 2, "bar at −45°: {minus:?}");
 }
 
-/// The agent's tensor action mask (used to aim L1'' at the mask) is the simulator's mask.
+/// The agent's tensor action mask (used to aim L1'' at the mask) and its choice mask are the
+/// simulator's mask, or the agent's own dilation of it when `agent.mask_dilation` is set.
 #[test]
 fn agent_mask_matches_the_simulator_mask() {
     let view = sim::SimConfig::default().view;
@@ -540,6 +541,18 @@ fn agent_mask_matches_the_simulator_mask() {
     assert_ne!(want2.data, want.data, "the other rule must give another mask");
     let got = agent.action_mask(&agent.heightmaps(&[map.as_slice()]));
     assert_eq!(Vec::<bool>::try_from(&got.flatten(0, -1)).unwrap(), want2.data);
+    assert_eq!(agent.mask_of(&grid, &view).data, want2.data, "choices use the run's rule too");
+
+    // `agent.mask_dilation` replaces the run's dilation (keeping its threshold) in choices
+    // and in L1''s tensor mask alike.
+    let mut agent = agent;
+    agent.cfg.agent.mask_dilation = Some(1);
+    let agent = agent.with_sim_rules(&sim_cfg).unwrap();
+    let want3 = sim::mask::action_mask(&grid, &view, 0.012, 1);
+    assert!(want3.data.iter().filter(|v| **v).count() < want2.data.iter().filter(|v| **v).count());
+    assert_eq!(agent.mask_of(&grid, &view).data, want3.data);
+    let got = agent.action_mask(&agent.heightmaps(&[map.as_slice()]));
+    assert_eq!(Vec::<bool>::try_from(&got.flatten(0, -1)).unwrap(), want3.data);
 }
 
 /// `minus_grasp_z`: each crop minus the very height `sim::grasp_height` sends the fingertips to

@@ -5,6 +5,15 @@ use equi::{ConvMode, FieldType, Group};
 use learner::{EquiNet, Q1Config, Q1Net, Q2Config, Q2Net};
 use tch::{Device, Kind, Tensor};
 
+/// libtorch's generator is global and the tests of this file run in parallel threads: each
+/// test holds this lock throughout, so that a seeded test's weights and inputs are the same
+/// draws on every run (another test's draws falling between a seed and the weights once gave
+/// the bf16 test a network its rounding bound was not measured on).
+fn torch_rng() -> std::sync::MutexGuard<'static, ()> {
+    static TORCH_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn small_q1() -> Q1Config {
     Q1Config { fields: vec![2, 3, 4, 4], head_channels: 0, ..Q1Config::paper() }
 }
@@ -14,6 +23,7 @@ fn small_q2() -> Q2Config {
 
 #[test]
 fn paper_parameter_counts() {
+    let _rng = torch_rng();
     let q1 = Q1Net::new(&Q1Config::paper(), Device::Cpu, ConvMode::Equivariant).unwrap();
     assert_eq!(q1.num_params(), 6_048_738);
     let q2 = Q2Net::new(&Q2Config::paper(), Device::Cpu, ConvMode::Equivariant).unwrap();
@@ -22,6 +32,7 @@ fn paper_parameter_counts() {
 
 #[test]
 fn q1_is_d4_equivariant_end_to_end() {
+    let _rng = torch_rng();
     // f32 rounding through the paper's deep UNet reads 1.0e-5 to 1.2e-5 (it varies with
     // libtorch's threaded reduction order even when seeded), so the bound is 1e-4: still four
     // orders of magnitude below the O(0.1) relative error of a broken symmetry.
@@ -40,6 +51,7 @@ fn q1_is_d4_equivariant_end_to_end() {
 /// saved before it existed) keeps the old head, `fields[0]` channels wide.
 #[test]
 fn q1_head_width_is_its_own_key() {
+    let _rng = torch_rng();
     let old: Q1Config = toml::from_str("rotations = 4\nflip = true\nfields = [2, 3, 4, 4]\nkernel = 3\n").unwrap();
     assert_eq!(old, small_q1());
     assert_eq!(old.head_width(), 2);
@@ -56,6 +68,7 @@ fn q1_head_width_is_its_own_key() {
 
 #[test]
 fn q2_rotating_the_crop_by_90_degrees_shifts_the_angles_by_4() {
+    let _rng = torch_rng();
     for cfg in [small_q2(), Q2Config::paper()] {
         let q2 = Q2Net::new(&cfg, Device::Cpu, ConvMode::Equivariant).unwrap();
         let x = Tensor::rand([3, 1, 32, 32], (Kind::Float, Device::Cpu)) * 0.1;
@@ -74,6 +87,7 @@ fn q2_rotating_the_crop_by_90_degrees_shifts_the_angles_by_4() {
 
 #[test]
 fn exported_networks_match() {
+    let _rng = torch_rng();
     let x = Tensor::rand([2, 1, 32, 32], (Kind::Float, Device::Cpu)) * 0.1;
     let mut q1 = Q1Net::new(&small_q1(), Device::Cpu, ConvMode::Equivariant).unwrap();
     let mut p1 = Q1Net::new(&small_q1(), Device::Cpu, ConvMode::Plain).unwrap();
@@ -88,6 +102,7 @@ fn exported_networks_match() {
 
 #[test]
 fn save_load_round_trip_and_bad_files() {
+    let _rng = torch_rng();
     let dir = std::env::temp_dir().join(format!("symgrasp-nets-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("q2.safetensors");
@@ -121,6 +136,7 @@ fn save_load_round_trip_and_bad_files() {
 
 #[test]
 fn bad_network_inputs_are_refused() {
+    let _rng = torch_rng();
     let q1 = Q1Net::new(&small_q1(), Device::Cpu, ConvMode::Equivariant).unwrap();
     let e = q1.forward(&Tensor::zeros([1, 2, 32, 32], (Kind::Float, Device::Cpu))).unwrap_err();
     assert!(e.to_string().contains("(B, 1, H, W)"), "{e}");
@@ -139,6 +155,7 @@ fn bad_network_inputs_are_refused() {
 /// by editing the stored fingerprint) is refused, naming the layer, and nothing is loaded.
 #[test]
 fn weights_whose_filters_differ_from_the_saved_ones_are_refused() {
+    let _rng = torch_rng();
     let dir = std::env::temp_dir().join(format!("symgrasp-probe-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("q2.safetensors");
@@ -181,6 +198,7 @@ fn weights_whose_filters_differ_from_the_saved_ones_are_refused() {
 /// empty input leaves every stage dead, and a structured one wakes some of each stage.
 #[test]
 fn q1_stage_activity_names_every_stage() {
+    let _rng = torch_rng();
     tch::manual_seed(3);
     let q1 = Q1Net::new(&small_q1(), Device::Cpu, ConvMode::Equivariant).unwrap();
     let names = ["stem", "enc0", "enc1", "enc2", "enc3", "enc4", "dec4", "dec3", "dec2", "dec1", "head"];
@@ -198,9 +216,10 @@ fn q1_stage_activity_names_every_stage() {
 /// still obey their symmetry to that level; back in f32 they are exactly as before.
 #[test]
 fn bf16_networks_track_f32_and_keep_f32_heads() {
+    let _rng = torch_rng();
     use equi::Precision;
-    // The `fast` widths: the narrow test nets can start with dead stages (another test's
-    // draws may fall between a seed and the weights), whose constant output rounds to itself.
+    // The `fast` widths: the narrow test nets can start with dead stages, whose constant
+    // output rounds to itself.
     let fast = learner::LearnerConfig::fast();
     tch::manual_seed(2);
     let mut q1 = Q1Net::new(&fast.q1, Device::Cpu, ConvMode::Equivariant).unwrap();
@@ -242,6 +261,7 @@ fn bf16_networks_track_f32_and_keep_f32_heads() {
 /// Configs written before the key existed compute in f32.
 #[test]
 fn precision_defaults_to_f32_for_old_configs() {
+    let _rng = torch_rng();
     let mut v = toml::Value::try_from(learner::LearnerConfig::fast()).unwrap();
     v.as_table_mut().unwrap().remove("precision");
     let old: learner::LearnerConfig = v.try_into().unwrap();
@@ -255,6 +275,7 @@ fn precision_defaults_to_f32_for_old_configs() {
 /// changed but Adam's rate; an unknown name is refused with the names there are.
 #[test]
 fn presets_by_name() {
+    let _rng = torch_rng();
     use learner::LearnerConfig;
     for name in ["fast", "lite", "paper"] {
         let c = LearnerConfig::preset(name).unwrap();

@@ -41,7 +41,7 @@ pub fn next_test_choice(env: &mut BinPickingEnv, agent: &mut Agent, rng: &mut ra
         env.reset(*episode)?;
     }
     let obs = env.observe().clone();
-    let mask = env.action_mask();
+    let mask = agent.mask_of(&obs.heightmap, env.view());
     let tau = agent.cfg.agent.test_tau;
     let choice = agent.select(&obs.heightmap.data, &mask, tau, false, rng)?;
     Ok(TestChoice { obs, mask, left: env.objects_left(), choice })
