@@ -77,8 +77,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             ep += 1;
             env.reset(ep)?;
         }
-        let hm = env.observe().heightmap.data.clone();
-        let mask = agent.mask_of(&env.observe().heightmap, env.view());
+        let obs = env.observe();
+        let hm = obs.heightmap.data.clone();
+        let mask = agent.mask_of(&obs.heightmap, env.view());
         let c = agent.select(&hm, &mask, 1.0, true, &mut rng)?;
         let o = env.step(GraspAction::at_pixel(c.row, c.col, c.angle, agent.angles()))?;
         grasps.push(Grasp { heightmap: hm, side: view.pixels, row: c.row, col: c.col, angle: c.angle, reward: o.reward, outcome: Some(learner::replay::Outcome::from(&o)) });

@@ -58,6 +58,17 @@ pub struct Agent {
     evaluating: bool,
 }
 
+/// The agent's action-mask rule: the episode's, with `agent.mask_dilation` in place of its
+/// dilation when set. One place, so that an agent built without `with_sim_rules` follows the
+/// key too.
+fn mask_rule(cfg: &LearnerConfig, episode: &sim::config::EpisodeConfig) -> sim::config::EpisodeConfig {
+    let mut rule = episode.clone();
+    if let Some(d) = cfg.agent.mask_dilation {
+        rule.mask_dilation = d;
+    }
+    rule
+}
+
 /// A copy of everything an SGD step changes: both networks' weights and both optimisers.
 pub struct Snapshot {
     q1: Vec<(String, Tensor)>,
@@ -104,7 +115,7 @@ impl Agent {
         let a = &cfg.agent;
         let opt1 = Adam::new(q1.var_store(), a.lr, a.weight_decay, a.grad_clamp);
         let opt2 = Adam::new(q2.var_store(), a.q2_lr.unwrap_or(a.lr), a.weight_decay, a.grad_clamp);
-        let mask = sim::config::EpisodeConfig::default();
+        let mask = mask_rule(cfg, &sim::config::EpisodeConfig::default());
         let z_rule = sim::config::GripperConfig::default().z_rule;
         Ok(Agent { cfg: cfg.clone(), q1, q2, opt1, opt2, device, side, border, mask, z_rule, evaluating: false })
     }
@@ -128,10 +139,7 @@ impl Agent {
                 )));
             }
         }
-        self.mask = sim.episode.clone();
-        if let Some(d) = self.cfg.agent.mask_dilation {
-            self.mask.mask_dilation = d;
-        }
+        self.mask = mask_rule(&self.cfg, &sim.episode);
         self.z_rule = sim.gripper.z_rule.clone();
         Ok(self)
     }

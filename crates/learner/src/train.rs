@@ -265,8 +265,9 @@ impl Trainer {
             sim_ms += ts.elapsed().as_secs_f64() * 1e3;
         }
         let tsel = Instant::now();
-        let heightmap = self.env.observe().heightmap.data.clone();
-        let mask = self.agent.mask_of(&self.env.observe().heightmap, self.env.view());
+        let obs = self.env.observe();
+        let heightmap = obs.heightmap.data.clone();
+        let mask = self.agent.mask_of(&obs.heightmap, self.env.view());
         let explore = self.explore(&mut rng);
         let greedy_eps = matches!(a.exploration, Exploration::EpsilonGreedy { .. });
         // ε-greedy agents act greedily when not exploring: a near-zero temperature.
@@ -449,8 +450,9 @@ fn evaluate_choices(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, s
             env.reset(episode_seed(seed, EVAL_EPISODES, episode))?;
             streak.new_episode();
         }
-        let hm = env.observe().heightmap.data.clone();
-        let mask = agent.mask_of(&env.observe().heightmap, env.view());
+        let obs = env.observe();
+        let hm = obs.heightmap.data.clone();
+        let mask = agent.mask_of(&obs.heightmap, env.view());
         let c = agent.select(&hm, &mask, streak.tau, false, rng)?;
         let out = env.step(GraspAction::at_pixel(c.row, c.col, c.angle, angles))?;
         succ += out.report.success as usize;

@@ -9,12 +9,13 @@ use rand::SeedableRng;
 use sim::{Grid, SimConfig};
 use tch::{Device, Kind, Reduction, Tensor};
 
+mod common;
+
 /// libtorch's generator is global and the tests of this file run in parallel threads: every
 /// agent is built here, seeded, under one lock, so that another test's draws cannot fall
 /// between the seed and the weights (two `tiny` agents must be identical).
 fn seeded_agent(seed: i64, cfg: &LearnerConfig, side: usize, border: usize) -> learner::Result<Agent> {
-    static TORCH_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    let _guard = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _guard = common::torch_rng();
     tch::manual_seed(seed);
     Agent::new(cfg, side, border, Device::Cpu)
 }
@@ -553,6 +554,9 @@ fn agent_mask_matches_the_simulator_mask() {
     assert_eq!(agent.mask_of(&grid, &view).data, want3.data);
     let got = agent.action_mask(&agent.heightmaps(&[map.as_slice()]));
     assert_eq!(Vec::<bool>::try_from(&got.flatten(0, -1)).unwrap(), want3.data);
+    // An agent built without a run's rules follows the key over the simulator's defaults.
+    let fresh = seeded_agent(3, &agent.cfg, view.pixels, view.action_border).unwrap();
+    assert_eq!(fresh.mask_of(&grid, &view).data, sim::mask::action_mask(&grid, &view, 0.005, 1).data);
 }
 
 /// `minus_grasp_z`: each crop minus the very height `sim::grasp_height` sends the fingertips to

@@ -5,14 +5,11 @@ use equi::{ConvMode, FieldType, Group};
 use learner::{EquiNet, Q1Config, Q1Net, Q2Config, Q2Net};
 use tch::{Device, Kind, Tensor};
 
-/// libtorch's generator is global and the tests of this file run in parallel threads: each
-/// test holds this lock throughout, so that a seeded test's weights and inputs are the same
-/// draws on every run (another test's draws falling between a seed and the weights once gave
-/// the bf16 test a network its rounding bound was not measured on).
-fn torch_rng() -> std::sync::MutexGuard<'static, ()> {
-    static TORCH_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner())
-}
+mod common;
+// Each test holds `torch_rng` throughout, so that a seeded test's weights and inputs are the
+// same draws on every run (another test's draws falling between a seed and the weights once
+// gave the bf16 test a network its rounding bound was not measured on).
+use common::torch_rng;
 
 fn small_q1() -> Q1Config {
     Q1Config { fields: vec![2, 3, 4, 4], head_channels: 0, ..Q1Config::paper() }
