@@ -59,5 +59,17 @@ grep -Eq '"aux":(0\.0*[1-9]|[1-9])' "$aux_dir/grasps.jsonl" \
   || { echo "train with aux_outcome_weight: no auxiliary loss logged" >&2; exit 1; }
 "$ROOT/symgrasp" eval --run "$aux_dir" --grasps 3 --json | grep -q '"success_rate"' || { echo "eval (aux run): no success_rate" >&2; exit 1; }
 echo "symgrasp train with the auxiliary heads and q2 steps: ok"
+# Every eval is recorded with its run; summary averages runs and pairs groups by seed.
+[ "$(grep -c . "$run_dir/evaluations.jsonl")" = 2 ] || { echo "eval: want 2 lines in evaluations.jsonl" >&2; exit 1; }
+"$ROOT/symgrasp" summary "$run_dir" --json | grep -q '"5 test grasps @latest (seed 1000), ensemble true"' \
+  || { echo "summary: the recorded evaluation is missing" >&2; exit 1; }
+"$ROOT/symgrasp" summary base: "$run_dir" aux: "$aux_dir" --curve "$run_dir/summary.png" > "$run_dir/summary.md"
+grep -q 'aux − base, paired' "$run_dir/summary.md" && test -s "$run_dir/summary.png" \
+  || { echo "summary: no paired column or no curve" >&2; exit 1; }
+if "$ROOT/symgrasp" summary "$run_dir/checkpoint" > /dev/null 2> "$run_dir/summary.err"; then
+  echo "summary: accepted a folder that is not a run" >&2; exit 1
+fi
+grep -q 'no config.toml' "$run_dir/summary.err" || { echo "summary: unclear error: $(cat "$run_dir/summary.err")" >&2; exit 1; }
+echo "symgrasp eval records / summary: ok"
 # one closing summary over all test binaries (cargo's own last line is the doc-test binary's)
 awk '/^test result:/ { p += $4; f += $6; s += $8 } END { printf "tests: %d passed, %d failed, %d skipped\n", p, f, s }' "$log"

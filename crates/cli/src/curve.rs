@@ -1,8 +1,11 @@
-//! The learning-curve PNG: test success at every evaluation point, and training success over
-//! the last 150 grasps.
+//! Learning-curve PNGs: one run's test success at every evaluation point and training success
+//! over the last 150 grasps (`RUN/curve.png`), and the means of groups of runs with their
+//! standard errors (`symgrasp summary --curve`).
 
 use anyhow::{anyhow, Result};
+use learner::summary::{GroupSummary, TRAIN_WINDOW};
 use learner::train::EvalPoint;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::path::Path;
 use std::sync::Once;
@@ -17,40 +20,36 @@ fn register_font() {
     });
 }
 
-pub fn write_curve(path: &Path, title: &str, points: &[EvalPoint]) -> Result<()> {
+type Chart<'a, 'b> = ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+fn plot_err(e: impl std::fmt::Display) -> anyhow::Error {
+    anyhow!("plot: {e}")
+}
+
+/// A success-rate chart over training grasps 0..max_x: `draw` adds the labelled series. Written
+/// to a temporary file and renamed, so a crash never leaves a half-written PNG at `path`.
+fn success_chart(path: &Path, title: &str, max_x: f64, draw: impl FnOnce(&mut Chart) -> Result<()>) -> Result<()> {
     register_font();
     let tmp = path.with_extension("tmp.png");
     {
         let root = BitMapBackend::new(&tmp, (800, 500)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| anyhow!("plot: {e}"))?;
-        let max_x = points.iter().map(|p| p.grasps).max().unwrap_or(1).max(1) as f64;
+        root.fill(&WHITE).map_err(plot_err)?;
         let mut chart = ChartBuilder::on(&root)
             .caption(title, ("sans-serif", 22))
             .margin(15)
             .x_label_area_size(40)
             .y_label_area_size(50)
-            .build_cartesian_2d(0f64..max_x, 0f64..1f64)
-            .map_err(|e| anyhow!("plot: {e}"))?;
+            .build_cartesian_2d(0f64..max_x.max(1.0), 0f64..1f64)
+            .map_err(plot_err)?;
         chart
             .configure_mesh()
             .x_desc("training grasps")
             .y_desc("success rate")
+            .x_label_formatter(&|x| format!("{x:.0}"))
             .label_style(("sans-serif", 15))
             .draw()
-            .map_err(|e| anyhow!("plot: {e}"))?;
-        let test: Vec<(f64, f64)> = points.iter().map(|p| (p.grasps as f64, p.test_success)).collect();
-        let train: Vec<(f64, f64)> = points.iter().filter(|p| p.grasps > 0).map(|p| (p.grasps as f64, p.train_success_last150)).collect();
-        chart
-            .draw_series(LineSeries::new(test.clone(), BLUE.stroke_width(2)))
-            .map_err(|e| anyhow!("plot: {e}"))?
-            .label("test success (τ_test)")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(2)));
-        chart.draw_series(test.iter().map(|&p| Circle::new(p, 4, BLUE.filled()))).map_err(|e| anyhow!("plot: {e}"))?;
-        chart
-            .draw_series(LineSeries::new(train, RED.stroke_width(2)))
-            .map_err(|e| anyhow!("plot: {e}"))?
-            .label("training success, last 150")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED.stroke_width(2)));
+            .map_err(plot_err)?;
+        draw(&mut chart)?;
         chart
             .configure_series_labels()
             .position(SeriesLabelPosition::LowerRight)
@@ -58,9 +57,64 @@ pub fn write_curve(path: &Path, title: &str, points: &[EvalPoint]) -> Result<()>
             .border_style(BLACK)
             .label_font(("sans-serif", 15))
             .draw()
-            .map_err(|e| anyhow!("plot: {e}"))?;
-        root.present().map_err(|e| anyhow!("plot: {e}"))?;
+            .map_err(plot_err)?;
+        root.present().map_err(plot_err)?;
     }
     std::fs::rename(&tmp, path)?;
     Ok(())
+}
+
+pub fn write_curve(path: &Path, title: &str, points: &[EvalPoint]) -> Result<()> {
+    let max_x = points.iter().map(|p| p.grasps).max().unwrap_or(1) as f64;
+    success_chart(path, title, max_x, |chart| {
+        let test: Vec<(f64, f64)> = points.iter().map(|p| (p.grasps as f64, p.test_success)).collect();
+        let train: Vec<(f64, f64)> = points.iter().filter(|p| p.grasps > 0).map(|p| (p.grasps as f64, p.train_success_last150)).collect();
+        chart
+            .draw_series(LineSeries::new(test.clone(), BLUE.stroke_width(2)))
+            .map_err(plot_err)?
+            .label("test success (τ_test)")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(2)));
+        chart.draw_series(test.iter().map(|&p| Circle::new(p, 4, BLUE.filled()))).map_err(plot_err)?;
+        chart
+            .draw_series(LineSeries::new(train, RED.stroke_width(2)))
+            .map_err(plot_err)?
+            .label("training success, last 150")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED.stroke_width(2)));
+        Ok(())
+    })
+}
+
+/// Each group's mean test success (solid, shaded ± one standard error) and its mean training
+/// success over 150-grasp windows, plotted at each window's end (dashed), in one colour.
+pub fn write_group_curves(path: &Path, groups: &[&GroupSummary]) -> Result<()> {
+    let max_x = groups
+        .iter()
+        .flat_map(|g| g.test_success.keys().copied().chain(g.train_success.keys().map(|w| w + TRAIN_WINDOW)))
+        .max()
+        .unwrap_or(1) as f64;
+    let title = format!("test success, mean ± s.e. over seeds ({})", groups.iter().map(|g| g.name.as_str()).collect::<Vec<_>>().join(", "));
+    success_chart(path, &title, max_x, |chart| {
+        for (i, g) in groups.iter().enumerate() {
+            let colour = Palette99::pick(i).to_rgba();
+            let mean: Vec<(f64, f64)> = g.test_success.iter().map(|(&x, s)| (x as f64, s.mean)).collect();
+            let band: Vec<(f64, f64)> = g
+                .test_success
+                .iter()
+                .map(|(&x, s)| (x as f64, s.mean + s.se.unwrap_or(0.0)))
+                .chain(g.test_success.iter().rev().map(|(&x, s)| (x as f64, s.mean - s.se.unwrap_or(0.0))))
+                .collect();
+            chart.draw_series(std::iter::once(Polygon::new(band, colour.mix(0.2).filled()))).map_err(plot_err)?;
+            chart
+                .draw_series(LineSeries::new(mean.clone(), colour.stroke_width(2)))
+                .map_err(plot_err)?
+                .label(format!("{} (n = {})", g.name, g.seeds.len()))
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
+            chart.draw_series(mean.iter().map(|&p| Circle::new(p, 3, colour.filled()))).map_err(plot_err)?;
+            let train: Vec<(f64, f64)> = g.train_success.iter().map(|(&w, s)| ((w + TRAIN_WINDOW) as f64, s.mean)).collect();
+            if train.len() > 1 {
+                chart.draw_series(DashedLineSeries::new(train, 6, 5, colour.stroke_width(1))).map_err(plot_err)?;
+            }
+        }
+        Ok(())
+    })
 }

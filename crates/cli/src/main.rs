@@ -5,6 +5,7 @@ mod equi_check;
 mod curve;
 mod images;
 mod sim_cmd;
+mod summary_cmd;
 mod train_cmd;
 
 use anyhow::Result;
@@ -34,8 +35,11 @@ enum Cmd {
     },
     /// Train the SymGrasp agent (or continue a run with --resume)
     Train(train_cmd::TrainArgs),
-    /// Evaluate a run's networks on test episodes
+    /// Evaluate a run's networks on test episodes (the result is also appended to
+    /// RUN/evaluations.jsonl)
     Eval(train_cmd::EvalArgs),
+    /// Means over seeds, standard errors and paired differences of groups of runs
+    Summary(summary_cmd::SummaryArgs),
     /// Benchmarks (timings, not tests)
     Bench {
         #[command(subcommand)]
@@ -96,6 +100,7 @@ fn main() -> Result<()> {
         Cmd::Sim { cmd: SimCmd::Oracle(args) } => sim_cmd::oracle(&args),
         Cmd::Train(args) => train_cmd::train(&args),
         Cmd::Eval(args) => train_cmd::eval(&args),
+        Cmd::Summary(args) => summary_cmd::run(&args),
         Cmd::Bench { cmd: BenchCmd::Train(args) } => train_cmd::bench_train(&args, t),
         Cmd::Bench { cmd: BenchCmd::Equi(args) } => bench_equi::run(&args, t),
     }

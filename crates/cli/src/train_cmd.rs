@@ -3,6 +3,7 @@
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
+use learner::summary::{append_eval_record, EvalRecord};
 use learner::train::{evaluate, stream, EvalProtocol, RunConfig, Trainer};
 use learner::{Agent, EquiNet, LearnerConfig};
 use learner::config::Ensemble;
@@ -215,6 +216,24 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     let mut rng = stream(args.seed, 99, 0);
     let protocol = EvalProtocol { tau: cfg.learner.agent.test_tau, adapt_steps: args.adapt_steps, tau_raise: args.tau_raise };
     let out = evaluate(&mut agent, &mut env, args.grasps, args.seed, &protocol, &mut rng)?;
+    // Kept with the run, so that `symgrasp summary` can average it over seeds later; a run
+    // folder that cannot be written to still gets its result printed.
+    let record = EvalRecord {
+        weights: args.weights.clone(),
+        grasps: args.grasps,
+        seed: args.seed,
+        adapt_steps: args.adapt_steps,
+        tau_raise: args.tau_raise,
+        rerank: args.rerank,
+        ensemble: args.ensemble,
+        objects: args.objects.as_ref().map(|d| d.display().to_string()),
+        success_rate: out.success_rate,
+        mean_reward: out.mean_reward,
+        repeated_failures: out.repeated_failures,
+    };
+    if let Err(e) = append_eval_record(&args.run, &record) {
+        eprintln!("warning: the result was not recorded: {e}");
+    }
     if args.json {
         println!(
             "{}",

@@ -9,6 +9,7 @@ pub mod config;
 pub mod error;
 pub mod networks;
 pub mod replay;
+pub mod summary;
 pub mod train;
 
 pub use agent::{Agent, Choice, LossTerms};
