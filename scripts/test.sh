@@ -61,15 +61,15 @@ grep -Eq '"aux":(0\.0*[1-9]|[1-9])' "$aux_dir/grasps.jsonl" \
 echo "symgrasp train with the auxiliary heads and q2 steps: ok"
 # Every eval is recorded with its run; summary averages runs and pairs groups by seed.
 [ "$(grep -c . "$run_dir/evaluations.jsonl")" = 2 ] || { echo "eval: want 2 lines in evaluations.jsonl" >&2; exit 1; }
-"$ROOT/symgrasp" summary "$run_dir" --json | grep -q '"5 test grasps @latest (seed 1000), ensemble true"' \
+"$ROOT/symgrasp" summary "$run_dir" --json | grep -q '"5 test grasps @60 (seed 1000), ensemble true"' \
   || { echo "summary: the recorded evaluation is missing" >&2; exit 1; }
-"$ROOT/symgrasp" summary base: "$run_dir" aux: "$aux_dir" --curve "$run_dir/summary.png" > "$run_dir/summary.md"
-grep -q 'aux − base, paired' "$run_dir/summary.md" && test -s "$run_dir/summary.png" \
+"$ROOT/symgrasp" summary base: "$run_dir" aux: "$aux_dir" --curve "$(dirname "$run_dir")/summary.png" > "$(dirname "$run_dir")/summary.md"
+grep -q 'aux − base, paired' "$(dirname "$run_dir")/summary.md" && test -s "$(dirname "$run_dir")/summary.png" \
   || { echo "summary: no paired column or no curve" >&2; exit 1; }
-if "$ROOT/symgrasp" summary "$run_dir/checkpoint" > /dev/null 2> "$run_dir/summary.err"; then
+if "$ROOT/symgrasp" summary "$run_dir/checkpoint" > /dev/null 2> "$(dirname "$run_dir")/summary.err"; then
   echo "summary: accepted a folder that is not a run" >&2; exit 1
 fi
-grep -q 'no config.toml' "$run_dir/summary.err" || { echo "summary: unclear error: $(cat "$run_dir/summary.err")" >&2; exit 1; }
+grep -q 'no config.toml' "$(dirname "$run_dir")/summary.err" || { echo "summary: unclear error: $(cat "$(dirname "$run_dir")/summary.err")" >&2; exit 1; }
 echo "symgrasp eval records / summary: ok"
 # one closing summary over all test binaries (cargo's own last line is the doc-test binary's)
 awk '/^test result:/ { p += $4; f += $6; s += $8 } END { printf "tests: %d passed, %d failed, %d skipped\n", p, f, s }' "$log"

@@ -92,8 +92,8 @@ pub fn write_group_curves(path: &Path, groups: &[&GroupSummary]) -> Result<()> {
         .flat_map(|g| g.test_success.keys().copied().chain(g.train_success.keys().map(|w| w + TRAIN_WINDOW)))
         .max()
         .unwrap_or(1) as f64;
-    let title = format!("test success, mean ± s.e. over seeds ({})", groups.iter().map(|g| g.name.as_str()).collect::<Vec<_>>().join(", "));
-    success_chart(path, &title, max_x, |chart| {
+    let title = "test success (mean ± s.e. over seeds) and training success (dashed)";
+    success_chart(path, title, max_x, |chart| {
         for (i, g) in groups.iter().enumerate() {
             let colour = Palette99::pick(i).to_rgba();
             let mean: Vec<(f64, f64)> = g.test_success.iter().map(|(&x, s)| (x as f64, s.mean)).collect();
@@ -111,9 +111,12 @@ pub fn write_group_curves(path: &Path, groups: &[&GroupSummary]) -> Result<()> {
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
             chart.draw_series(mean.iter().map(|&p| Circle::new(p, 3, colour.filled()))).map_err(plot_err)?;
             let train: Vec<(f64, f64)> = g.train_success.iter().map(|(&w, s)| ((w + TRAIN_WINDOW) as f64, s.mean)).collect();
-            if train.len() > 1 {
-                chart.draw_series(DashedLineSeries::new(train, 6, 5, colour.stroke_width(1))).map_err(plot_err)?;
-            }
+            chart
+                .draw_series(DashedLineSeries::new(train.clone(), 6, 5, colour.stroke_width(1)))
+                .map_err(plot_err)?
+                .label(format!("{}: training success, 150-grasp windows", g.name))
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 8, y)], colour.stroke_width(1)));
+            chart.draw_series(train.iter().map(|&p| Cross::new(p, 3, colour.stroke_width(1)))).map_err(plot_err)?;
         }
         Ok(())
     })

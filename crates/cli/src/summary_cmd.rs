@@ -3,7 +3,7 @@
 
 use anyhow::{bail, Result};
 use clap::Args;
-use learner::summary::{differing, paired, summarise, GroupSummary, RunRecord, Stat, TRAIN_WINDOW};
+use learner::summary::{differing, paired, summarise, GroupSummary, RunRecord, Stat, PER_RUN_KEYS, TRAIN_WINDOW};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 
@@ -45,13 +45,17 @@ fn pair_maps<K: Ord + Clone>(a: &BTreeMap<K, Stat>, b: &BTreeMap<K, Stat>) -> BT
     b.iter().filter_map(|(k, sb)| a.get(k).and_then(|sa| paired(sa, sb)).map(|d| (k.clone(), d))).collect()
 }
 
-/// Splits the words into named groups at each `NAME:`.
+/// Splits the words into named groups at each `NAME:`; folders before any name form one group
+/// "runs", which then must be the only group (an unnamed baseline would be easy to misread).
 fn groups(words: &[String]) -> Result<Vec<(String, Vec<PathBuf>)>> {
     let mut out: Vec<(String, Vec<PathBuf>)> = Vec::new();
     for w in words {
         if let Some(name) = w.strip_suffix(':') {
             if name.is_empty() {
                 bail!("a group name is missing before ':'");
+            }
+            if out.first().is_some_and(|(n, _)| n == "runs") {
+                bail!("{w} names a group after run folders that have none: name the first group too");
             }
             if out.iter().any(|(n, _)| n == name) {
                 bail!("two groups are named {name:?}");
@@ -125,9 +129,6 @@ fn markdown(rows: &[Compared]) -> String {
     }
     let mut out = lines.join("\n") + "\n";
     for r in rows {
-        if !r.summary.inconsistent.is_empty() {
-            out += &format!("\nwarning: the runs of {} differ in {}\n", r.summary.name, r.summary.inconsistent.join(", "));
-        }
         if let Some(p) = &r.vs_first {
             if !p.settings.is_empty() {
                 out += &format!("\n{} differs from {} in: {}\n", r.summary.name, p.vs, p.settings.join("; "));
@@ -139,33 +140,45 @@ fn markdown(rows: &[Compared]) -> String {
 
 pub fn run(args: &SummaryArgs) -> Result<()> {
     let mut rows: Vec<Compared> = Vec::new();
-    let mut first_settings: Option<(String, BTreeMap<String, String>)> = None;
+    // The baseline: the first group's first run's settings.
+    let mut base_settings: BTreeMap<String, String> = BTreeMap::new();
     for (name, paths) in groups(&args.runs)? {
         let recs = paths.iter().map(|p| RunRecord::load(p)).collect::<learner::Result<Vec<_>>>()?;
         let summary = summarise(&name, &recs)?;
-        let vs_first = match (&first_settings, rows.first()) {
-            (Some((base_name, base)), Some(base_row)) => {
-                let b = &base_row.summary;
+        let vs_first = match rows.first() {
+            Some(base) => {
+                let b = &base.summary;
                 let mine = &recs[0].settings;
-                let settings = differing(base, mine)
+                // The seeds differ by design; a different length is shown (it explains
+                // missing points).
+                let settings = differing(&base_settings, mine)
                     .into_iter()
-                    .filter(|k| k != "learner.train.seed")
-                    .map(|k| format!("{k}: {} → {}", base.get(&k).map_or("(unset)", |v| v), mine.get(&k).map_or("(unset)", |v| v)))
+                    .filter(|k| k != PER_RUN_KEYS[0])
+                    .map(|k| format!("{k}: {} → {}", base_settings.get(&k).map_or("(unset)", |v| v), mine.get(&k).map_or("(unset)", |v| v)))
                     .collect();
                 Some(Paired {
-                    vs: base_name.clone(),
+                    vs: b.name.clone(),
                     test_success: pair_maps(&b.test_success, &summary.test_success),
                     train_success: pair_maps(&b.train_success, &summary.train_success),
                     tests: pair_maps(&b.tests, &summary.tests),
                     settings,
                 })
             }
-            _ => {
-                first_settings = Some((name.clone(), recs[0].settings.clone()));
+            None => {
+                base_settings = recs[0].settings.clone();
                 None
             }
         };
         rows.push(Compared { summary, vs_first });
+    }
+    for r in &rows {
+        let s = &r.summary;
+        if !s.inconsistent.is_empty() {
+            eprintln!("warning: the runs of {} differ in {}", s.name, s.inconsistent.join(", "));
+        }
+        for n in &s.notes {
+            eprintln!("note: {n}");
+        }
     }
     if let Some(path) = &args.curve {
         let sums: Vec<&GroupSummary> = rows.iter().map(|r| &r.summary).collect();
@@ -175,16 +188,35 @@ pub fn run(args: &SummaryArgs) -> Result<()> {
         let groups: Vec<serde_json::Value> = rows
             .iter()
             .map(|r| {
-                let mut v = serde_json::to_value(&r.summary).expect("summaries serialise");
+                let mut v = serde_json::to_value(&r.summary)?;
                 if let Some(p) = &r.vs_first {
-                    v["paired"] = serde_json::to_value(p).expect("paired differences serialise");
+                    v["paired"] = serde_json::to_value(p)?;
                 }
-                v
+                Ok(v)
             })
-            .collect();
+            .collect::<Result<_>>()?;
         println!("{}", serde_json::json!({ "groups": groups }));
     } else {
         print!("{}", markdown(&rows));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn words(w: &str) -> Vec<String> {
+        w.split_whitespace().map(String::from).collect()
+    }
+
+    #[test]
+    fn words_split_into_named_groups() {
+        let g = groups(&words("a: r1 r2 b: r3")).unwrap();
+        assert_eq!(g, vec![("a".into(), vec!["r1".into(), "r2".into()]), ("b".into(), vec![PathBuf::from("r3")])]);
+        assert_eq!(groups(&words("r1 r2")).unwrap(), vec![("runs".into(), vec!["r1".into(), "r2".into()])]);
+        for bad in ["a: r1 a: r2", "a: b: r1", "r1 b: r2", ": r1", "a:"] {
+            assert!(groups(&words(bad)).is_err(), "{bad}");
+        }
+    }
 }

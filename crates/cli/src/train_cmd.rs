@@ -4,7 +4,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use learner::summary::{append_eval_record, EvalRecord};
-use learner::train::{evaluate, stream, EvalProtocol, RunConfig, Trainer};
+use learner::train::{checkpoint_dir, checkpoint_grasps, evaluate, stream, EvalProtocol, RunConfig, Trainer};
 use learner::{Agent, EquiNet, LearnerConfig};
 use learner::config::Ensemble;
 use sim::heuristic::median;
@@ -204,11 +204,12 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     }
     let view = cfg.sim.view;
     let mut agent = Agent::new(&cfg.learner, view.pixels, view.action_border, device(&args.device)?)?.with_sim_rules(&cfg.sim)?;
-    let (p1, p2) = if args.weights == "latest" {
-        (args.run.join("checkpoint/q1.safetensors"), args.run.join("checkpoint/q2.safetensors"))
+    let (weights, p1, p2) = if args.weights == "latest" {
+        let ck = checkpoint_dir(&args.run);
+        (checkpoint_grasps(&args.run)?, ck.join("q1.safetensors"), ck.join("q2.safetensors"))
     } else {
         let g: usize = args.weights.parse().context("--weights must be 'latest' or a grasp count")?;
-        (args.run.join(format!("models/q1_{g:06}.safetensors")), args.run.join(format!("models/q2_{g:06}.safetensors")))
+        (g, args.run.join(format!("models/q1_{g:06}.safetensors")), args.run.join(format!("models/q2_{g:06}.safetensors")))
     };
     agent.q1.load(&p1)?;
     agent.q2.load(&p2)?;
@@ -219,14 +220,14 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     // Kept with the run, so that `symgrasp summary` can average it over seeds later; a run
     // folder that cannot be written to still gets its result printed.
     let record = EvalRecord {
-        weights: args.weights.clone(),
+        weights,
         grasps: args.grasps,
         seed: args.seed,
         adapt_steps: args.adapt_steps,
         tau_raise: args.tau_raise,
-        rerank: args.rerank,
+        rerank: args.rerank.map(|k| k.max(1)),
         ensemble: args.ensemble,
-        objects: args.objects.as_ref().map(|d| d.display().to_string()),
+        objects: args.objects.as_ref().map(|d| d.canonicalize().unwrap_or_else(|_| d.clone()).display().to_string()),
         success_rate: out.success_rate,
         mean_reward: out.mean_reward,
         repeated_failures: out.repeated_failures,

@@ -5,7 +5,7 @@
 //! `config.toml` and the `evaluations.jsonl` that `symgrasp eval` appends to) and computes;
 //! formatting and plotting belong to the binary.
 
-use crate::train::EvalPoint;
+use crate::train::{append_line, run_err, EvalPoint, RunConfig};
 use crate::{LearnError, Result};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -14,33 +14,32 @@ use std::path::{Path, PathBuf};
 /// The file in a run folder that holds one [`EvalRecord`] per line.
 pub const EVALUATIONS_FILE: &str = "evaluations.jsonl";
 
-/// Grasps per window of training success, as the paper's running average over the last 150.
+/// Grasps per window of training success. Disjoint windows, so that each is its own sample of
+/// the policy; at every multiple of 150 a window is the paper's running average over the last
+/// 150 grasps (and the run's own `train_success_last150`).
 pub const TRAIN_WINDOW: usize = 150;
 
 /// One evaluation of a run's saved networks after training (`symgrasp eval`): what was
 /// evaluated and how (the key that makes two runs' records comparable) and its result.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EvalRecord {
-    /// `latest` or the training grasp count of the saved networks.
-    pub weights: String,
+    /// Training grasps behind the evaluated networks (`--weights latest` resolved to the
+    /// checkpoint's count, so the label names the same networks either way).
+    pub weights: usize,
     pub grasps: usize,
     /// Evaluation seed: the test episodes.
     pub seed: u64,
-    #[serde(default)]
     pub adapt_steps: usize,
-    #[serde(default)]
     pub tau_raise: f64,
-    /// Overrides of the run's own settings, `None` where the run's were used.
-    #[serde(default)]
+    /// The settings the choices used where `eval` overrode the run's own (`None`: the run's):
+    /// pixels q2 reranks (0 and 1 both mean the paper's sequential choice, recorded as 1)
+    /// and the symmetry ensemble.
     pub rerank: Option<usize>,
-    #[serde(default)]
     pub ensemble: Option<bool>,
-    /// The object folder, when it replaced the run's.
-    #[serde(default)]
+    /// The object folder (canonical path), when it replaced the run's.
     pub objects: Option<String>,
     pub success_rate: f64,
     pub mean_reward: f64,
-    #[serde(default)]
     pub repeated_failures: f64,
 }
 
@@ -70,15 +69,9 @@ impl EvalRecord {
 
 /// Appends a record to `run/evaluations.jsonl` (append-only: nothing saved before is touched).
 pub fn append_eval_record(run: &Path, rec: &EvalRecord) -> Result<()> {
-    use std::io::Write;
     let path = run.join(EVALUATIONS_FILE);
-    let line = serde_json::to_string(rec).map_err(|e| LearnError::Run(format!("{}: {e}", path.display())))?;
-    let mut f = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&path)
-        .map_err(|e| LearnError::Run(format!("{}: {e}", path.display())))?;
-    writeln!(f, "{line}").map_err(|e| LearnError::Run(format!("{}: {e}", path.display())))
+    let line = serde_json::to_string(rec).map_err(|e| run_err(&path, e))?;
+    append_line(&path, &line)
 }
 
 /// What one run folder holds for the statistics.
@@ -90,31 +83,35 @@ pub struct RunRecord {
     /// The run's config, flattened to `table.key = value` (for the settings that differ).
     pub settings: BTreeMap<String, String>,
     pub evals: Vec<EvalPoint>,
-    /// Success of each training grasp, in order.
+    /// Success of each training grasp, in order (reward > 0, as the trainer counts it).
     pub train_success: Vec<bool>,
     /// The last record of each label in `evaluations.jsonl`.
     pub tests: BTreeMap<String, EvalRecord>,
+    /// What a reader should know: a test recorded twice with different results.
+    pub notes: Vec<String>,
 }
 
 #[derive(Deserialize)]
 struct GraspOutcome {
-    success: bool,
-}
-
-fn run_err(path: &Path, e: impl std::fmt::Display) -> LearnError {
-    LearnError::Run(format!("{}: {e}", path.display()))
+    reward: f32,
 }
 
 /// Each non-empty line of a JSONL file parsed as `T`; a bad line is an error naming the file
-/// and its line number.
+/// and its line number. A last line without its newline that does not parse is a write under
+/// way (a run still training) and is left out.
 fn read_jsonl<T: serde::de::DeserializeOwned>(path: &Path) -> Result<Vec<T>> {
     let text = std::fs::read_to_string(path).map_err(|e| run_err(path, e))?;
+    let lines: Vec<&str> = text.split('\n').collect();
     let mut out = Vec::new();
-    for (i, line) in text.lines().enumerate() {
+    for (i, line) in lines.iter().enumerate() {
         if line.trim().is_empty() {
             continue;
         }
-        out.push(serde_json::from_str(line).map_err(|e| run_err(path, format!("line {}: {e}", i + 1)))?);
+        match serde_json::from_str(line) {
+            Ok(v) => out.push(v),
+            Err(_) if i + 1 == lines.len() => {} // unterminated: still being written
+            Err(e) => return Err(run_err(path, format!("line {}: {e}", i + 1))),
+        }
     }
     Ok(out)
 }
@@ -143,30 +140,36 @@ impl RunRecord {
             return Err(run_err(run, "not a run folder (no config.toml)"));
         }
         let text = std::fs::read_to_string(&cfg_path).map_err(|e| run_err(&cfg_path, e))?;
-        let cfg: toml::Value = toml::from_str(&text).map_err(|e| run_err(&cfg_path, e))?;
+        // Read as the run is resumed and evaluated (keys added since filled as it ran), so
+        // that runs saved before a key existed compare equal where they ran alike.
+        let cfg = RunConfig::from_toml(&text).map_err(|e| run_err(&cfg_path, e))?;
+        let value = toml::Value::try_from(&cfg).map_err(|e| run_err(&cfg_path, e))?;
         let mut settings = BTreeMap::new();
-        flatten("", &cfg, &mut settings);
-        let seed = cfg
-            .get("learner")
-            .and_then(|l| l.get("train"))
-            .and_then(|t| t.get("seed"))
-            .and_then(|s| s.as_integer())
-            .ok_or_else(|| run_err(&cfg_path, "no learner.train.seed"))? as u64;
+        flatten("", &value, &mut settings);
+        let seed = cfg.learner.train.seed;
         let metrics = run.join("metrics.jsonl");
         if !metrics.is_file() {
             return Err(run_err(run, "not a run folder (no metrics.jsonl)"));
         }
         let evals: Vec<EvalPoint> = read_jsonl(&metrics)?;
         let grasps = run.join("grasps.jsonl");
-        let train_success = if grasps.is_file() { read_jsonl::<GraspOutcome>(&grasps)?.into_iter().map(|g| g.success).collect() } else { Vec::new() };
+        let train_success = if grasps.is_file() { read_jsonl::<GraspOutcome>(&grasps)?.into_iter().map(|g| g.reward > 0.0).collect() } else { Vec::new() };
         let recs = run.join(EVALUATIONS_FILE);
-        let mut tests = BTreeMap::new();
+        let mut tests: BTreeMap<String, EvalRecord> = BTreeMap::new();
+        let mut notes = Vec::new();
         if recs.is_file() {
             for r in read_jsonl::<EvalRecord>(&recs)? {
-                tests.insert(r.label(), r);
+                let label = r.label();
+                if let Some(old) = tests.get(&label).filter(|o| o.success_rate != r.success_rate) {
+                    notes.push(format!("{}: \"{label}\" recorded twice, {} then {}; the last counts", recs.display(), old.success_rate, r.success_rate));
+                }
+                tests.insert(label, r);
             }
         }
-        Ok(RunRecord { path: run.to_path_buf(), seed, settings, evals, train_success, tests })
+        if evals.is_empty() {
+            notes.push(format!("{}: no evaluation points", metrics.display()));
+        }
+        Ok(RunRecord { path: run.to_path_buf(), seed, settings, evals, train_success, tests, notes })
     }
 
     /// Training success over grasps `from+1 ..= from+TRAIN_WINDOW`, if the run got that far.
@@ -218,26 +221,27 @@ pub struct GroupSummary {
     /// Settings that differ between the group's runs (besides `learner.train.seed` and
     /// `learner.train.grasps`): a group should be one configuration.
     pub inconsistent: Vec<String>,
+    /// The runs' notes (see [`RunRecord::notes`]).
+    pub notes: Vec<String>,
 }
 
-/// Keys whose values differ between runs of one configuration by design.
-const PER_RUN_KEYS: [&str; 2] = ["learner.train.seed", "learner.train.grasps"];
+/// Keys whose values differ between runs of one configuration by design: the seed, and the
+/// length (a run continued further than its siblings still shares their earlier points).
+pub const PER_RUN_KEYS: [&str; 2] = ["learner.train.seed", "learner.train.grasps"];
 
-/// Summarises one group. Refuses an empty group and two runs with the same seed (the same
-/// run twice would count as two samples).
+/// Summarises one group. Refuses an empty group and two runs with the same seed: one run
+/// listed twice, or two copies of a run (runs are deterministic per seed), would count as
+/// two samples.
 pub fn summarise(name: &str, runs: &[RunRecord]) -> Result<GroupSummary> {
     if runs.is_empty() {
         return Err(LearnError::Run(format!("group {name}: no runs")));
     }
     let mut seeds = Vec::new();
-    for r in runs {
-        if let Some(o) = runs.iter().find(|o| o.seed == r.seed && o.path != r.path) {
-            return Err(LearnError::Run(format!(
-                "group {name}: {} and {} both have seed {} (one run counted twice?)",
-                r.path.display(),
-                o.path.display(),
-                r.seed
-            )));
+    for (i, r) in runs.iter().enumerate() {
+        if let Some(o) = runs[..i].iter().find(|o| o.seed == r.seed) {
+            let same = o.path.canonicalize().ok().is_some_and(|p| Some(p) == r.path.canonicalize().ok());
+            let what = if same { "is listed twice" } else { "and a second run have the same seed" };
+            return Err(LearnError::Run(format!("group {name}: {} {what} ({}: seed {})", o.path.display(), r.path.display(), r.seed)));
         }
         seeds.push(r.seed);
     }
@@ -274,6 +278,7 @@ pub fn summarise(name: &str, runs: &[RunRecord]) -> Result<GroupSummary> {
         train_success: stats(train_success),
         tests: stats(tests),
         inconsistent,
+        notes: runs.iter().flat_map(|r| r.notes.iter().cloned()).collect(),
     })
 }
 

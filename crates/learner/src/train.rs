@@ -3,7 +3,8 @@
 //! RUN/ holds `config.toml` (learner + simulator settings), `metrics.jsonl` (one line per
 //! evaluation point), `grasps.jsonl` (one line per training grasp), `checkpoint/` (weights,
 //! optimiser moments, replay buffer, counters; replaced atomically) and `models/` (weights at
-//! every evaluation point). Every random draw is a function of (seed, counter), so a resumed
+//! every evaluation point); `symgrasp eval` appends to `evaluations.jsonl` (the `summary`
+//! module reads them all). Every random draw is a function of (seed, counter), so a resumed
 //! run continues with the same random streams it would have had; the episode that was under
 //! way is rebuilt by replaying its recorded actions in the deterministic simulator.
 
@@ -131,13 +132,32 @@ pub struct Trainer {
     state: TrainState,
 }
 
-fn run_err(path: &Path, e: impl std::fmt::Display) -> LearnError {
+pub(crate) fn run_err(path: &Path, e: impl std::fmt::Display) -> LearnError {
     LearnError::Run(format!("{}: {e}", path.display()))
 }
 
-fn append_line(path: &Path, line: &str) -> Result<()> {
+/// Appends one line in a single write, so that two processes appending to one file (two
+/// evaluations of a run at once) cannot interleave inside a line.
+pub(crate) fn append_line(path: &Path, line: &str) -> Result<()> {
     let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(|e| run_err(path, e))?;
-    writeln!(f, "{line}").map_err(|e| run_err(path, e))
+    f.write_all(format!("{line}\n").as_bytes()).map_err(|e| run_err(path, e))
+}
+
+/// The folder of a run's last checkpoint.
+pub fn checkpoint_dir(run: &Path) -> PathBuf {
+    let ck = run.join("checkpoint");
+    if !ck.join("state.json").exists() && run.join("checkpoint.old/state.json").exists() {
+        return run.join("checkpoint.old"); // a crash between the two renames of a checkpoint
+    }
+    ck
+}
+
+/// Training grasps behind a run's last checkpoint (what `--weights latest` evaluates).
+pub fn checkpoint_grasps(run: &Path) -> Result<usize> {
+    let ck = checkpoint_dir(run).join("state.json");
+    let text = std::fs::read_to_string(&ck).map_err(|e| run_err(&ck, e))?;
+    let st: TrainState = serde_json::from_str(&text).map_err(|e| run_err(&ck, format!("corrupt: {e}")))?;
+    Ok(st.grasps_done)
 }
 
 /// Keeps the first `keep` lines of a file (used on resume to drop lines after the checkpoint).
@@ -182,10 +202,7 @@ impl Trainer {
         let cfg_path = run.join("config.toml");
         let text = std::fs::read_to_string(&cfg_path).map_err(|e| run_err(&cfg_path, e))?;
         let cfg = RunConfig::from_toml(&text).map_err(|e| run_err(&cfg_path, e))?;
-        let mut ck = run.join("checkpoint");
-        if !ck.join("state.json").exists() && run.join("checkpoint.old/state.json").exists() {
-            ck = run.join("checkpoint.old"); // a crash between the two renames of a checkpoint
-        }
+        let ck = checkpoint_dir(run);
         if !ck.join("state.json").exists() {
             // Killed before the first checkpoint: start over from the beginning.
             truncate_lines(&run.join("grasps.jsonl"), 0)?;

@@ -2,6 +2,9 @@
 //! runs whose means, standard errors and paired differences are known.
 
 use learner::summary::{append_eval_record, paired, summarise, EvalRecord, RunRecord};
+use learner::train::RunConfig;
+use learner::LearnerConfig;
+use sim::SimConfig;
 use std::path::{Path, PathBuf};
 
 fn temp(name: &str) -> PathBuf {
@@ -15,7 +18,12 @@ fn temp(name: &str) -> PathBuf {
 /// whose first `wins.0` of the first window and first `wins.1` of the second succeed.
 fn write_run(dir: &Path, seed: u64, lr: f64, tests: [f64; 3], wins: (usize, usize)) {
     std::fs::create_dir_all(dir).unwrap();
-    std::fs::write(dir.join("config.toml"), format!("[learner.agent]\nlr = {lr}\n\n[learner.train]\nseed = {seed}\ngrasps = 300\n")).unwrap();
+    let mut learner = LearnerConfig::fast();
+    learner.agent.lr = lr;
+    learner.train.seed = seed;
+    learner.train.grasps = 300;
+    let cfg = RunConfig { learner, sim: SimConfig::default() };
+    std::fs::write(dir.join("config.toml"), toml::to_string(&cfg).unwrap()).unwrap();
     let metrics: String = [0, 150, 300]
         .iter()
         .zip(tests)
@@ -29,7 +37,7 @@ fn write_run(dir: &Path, seed: u64, lr: f64, tests: [f64; 3], wins: (usize, usiz
     let grasps: String = (0..300)
         .map(|i| {
             let ok = if i < 150 { i < wins.0 } else { i - 150 < wins.1 };
-            format!("{{\"grasp\":{i},\"success\":{ok},\"reward\":{}}}\n", ok as u8)
+            format!("{{\"grasp\":{i},\"success\":{ok},\"reward\":{}.0}}\n", ok as u8)
         })
         .collect();
     std::fs::write(dir.join("grasps.jsonl"), grasps).unwrap();
@@ -37,7 +45,7 @@ fn write_run(dir: &Path, seed: u64, lr: f64, tests: [f64; 3], wins: (usize, usiz
 
 fn record(success: f64, ensemble: Option<bool>) -> EvalRecord {
     EvalRecord {
-        weights: "300".into(),
+        weights: 300,
         grasps: 500,
         seed: 1000,
         adapt_steps: 0,
@@ -103,7 +111,10 @@ fn summary_refuses_what_would_mislead_it() {
     write_run(&r3, 3, 1e-3, [0.2, 0.5, 0.6], (60, 90));
     let recs = [RunRecord::load(&r1).unwrap(), RunRecord::load(&r2).unwrap()];
     let e = summarise("dup", &recs).unwrap_err().to_string();
-    assert!(e.contains("both have seed 1"), "{e}");
+    assert!(e.contains("have the same seed") && e.contains("seed 1"), "{e}");
+    let twice = [RunRecord::load(&r1).unwrap(), RunRecord::load(&r1).unwrap()];
+    let e = summarise("twice", &twice).unwrap_err().to_string();
+    assert!(e.contains("is listed twice"), "{e}");
     // runs of one group that differ in a setting are flagged; seed and length are not
     let mixed = summarise("mixed", &[RunRecord::load(&r1).unwrap(), RunRecord::load(&r3).unwrap()]).unwrap();
     assert_eq!(mixed.inconsistent, vec!["learner.agent.lr".to_string()]);
@@ -111,8 +122,12 @@ fn summary_refuses_what_would_mislead_it() {
     // a folder that is not a run, and a malformed line, are named
     let e = RunRecord::load(&d.join("nothing")).unwrap_err().to_string();
     assert!(e.contains("nothing") && e.contains("no config.toml"), "{e}");
+    // a last line still being written (no newline yet) is left out; a broken line is not
     let mut text = std::fs::read_to_string(r3.join("metrics.jsonl")).unwrap();
-    text += "{\"grasps\": 450, \"test_succ\n";
+    text += "{\"grasps\": 450, \"test_succ";
+    std::fs::write(r3.join("metrics.jsonl"), &text).unwrap();
+    assert_eq!(RunRecord::load(&r3).unwrap().evals.len(), 3);
+    text += "\n";
     std::fs::write(r3.join("metrics.jsonl"), text).unwrap();
     let e = RunRecord::load(&r3).unwrap_err().to_string();
     assert!(e.contains("metrics.jsonl") && e.contains("line 4"), "{e}");
