@@ -84,6 +84,19 @@ pub fn write_curve(path: &Path, title: &str, points: &[EvalPoint]) -> Result<()>
     })
 }
 
+/// Group colours that stay apart on white, lines and bands alike (plotters' palettes start
+/// with pale yellows and cyans).
+const GROUP_COLOURS: [RGBColor; 8] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+];
+
 /// Each group's mean test success (solid, shaded ± one standard error) and its mean training
 /// success over 150-grasp windows, plotted at each window's end (dashed), in one colour.
 pub fn write_group_curves(path: &Path, groups: &[&GroupSummary]) -> Result<()> {
@@ -95,7 +108,7 @@ pub fn write_group_curves(path: &Path, groups: &[&GroupSummary]) -> Result<()> {
     let title = "test success (mean ± s.e. over seeds) and training success (dashed)";
     success_chart(path, title, max_x, |chart| {
         for (i, g) in groups.iter().enumerate() {
-            let colour = Palette99::pick(i).to_rgba();
+            let colour = GROUP_COLOURS[i % GROUP_COLOURS.len()].to_rgba();
             let mean: Vec<(f64, f64)> = g.test_success.iter().map(|(&x, s)| (x as f64, s.mean)).collect();
             let band: Vec<(f64, f64)> = g
                 .test_success

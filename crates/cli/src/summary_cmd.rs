@@ -77,12 +77,13 @@ fn groups(words: &[String]) -> Result<Vec<(String, Vec<PathBuf>)>> {
 /// `0.583 ± 0.045 (0.55 / 0.64 / 0.47 / 0.67)`; with fewer runs than the group has, `n = k` too.
 fn cell(s: Option<&Stat>, runs: usize, signed: bool) -> String {
     let Some(s) = s else { return String::new() };
-    let f = |x: f64| if signed { format!("{x:+.3}") } else { format!("{x:.3}") };
+    // Signed cells print the typographic minus, as the README's tables do.
+    let f = |x: f64| if signed { format!("{x:+.3}").replace('-', "−") } else { format!("{x:.3}") };
     let mut c = f(s.mean);
     if let Some(se) = s.se {
         c += &format!(" ± {se:.3}");
     }
-    let vals: Vec<String> = s.values.iter().map(|v| if signed { format!("{:+.2}", v.1) } else { format!("{:.2}", v.1) }).collect();
+    let vals: Vec<String> = s.values.iter().map(|v| if signed { format!("{:+.2}", v.1).replace('-', "−") } else { format!("{:.2}", v.1) }).collect();
     c += &format!(" ({})", vals.join(" / "));
     if s.n != runs {
         c += &format!(", n = {}", s.n);
