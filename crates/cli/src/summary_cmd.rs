@@ -3,7 +3,7 @@
 
 use anyhow::{bail, Result};
 use clap::Args;
-use learner::summary::{differing, paired, summarise, GroupSummary, RunRecord, Stat, PER_RUN_KEYS, TRAIN_WINDOW};
+use learner::summary::{differing, paired, summarise, GroupSummary, RunRecord, Stat, SEED_KEY, TRAIN_WINDOW};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 
@@ -78,12 +78,15 @@ fn groups(words: &[String]) -> Result<Vec<(String, Vec<PathBuf>)>> {
 fn cell(s: Option<&Stat>, runs: usize, signed: bool) -> String {
     let Some(s) = s else { return String::new() };
     // Signed cells print the typographic minus, as the README's tables do.
-    let f = |x: f64| if signed { format!("{x:+.3}").replace('-', "−") } else { format!("{x:.3}") };
-    let mut c = f(s.mean);
+    let num = |x: f64, digits: usize| {
+        let t = if signed { format!("{x:+.digits$}") } else { format!("{x:.digits$}") };
+        t.replace('-', "−")
+    };
+    let mut c = num(s.mean, 3);
     if let Some(se) = s.se {
         c += &format!(" ± {se:.3}");
     }
-    let vals: Vec<String> = s.values.iter().map(|v| if signed { format!("{:+.2}", v.1).replace('-', "−") } else { format!("{:.2}", v.1) }).collect();
+    let vals: Vec<String> = s.values.iter().map(|v| num(v.1, 2)).collect();
     c += &format!(" ({})", vals.join(" / "));
     if s.n != runs {
         c += &format!(", n = {}", s.n);
@@ -154,7 +157,7 @@ pub fn run(args: &SummaryArgs) -> Result<()> {
                 // missing points).
                 let settings = differing(&base_settings, mine)
                     .into_iter()
-                    .filter(|k| k != PER_RUN_KEYS[0])
+                    .filter(|k| k != SEED_KEY)
                     .map(|k| format!("{k}: {} → {}", base_settings.get(&k).map_or("(unset)", |v| v), mine.get(&k).map_or("(unset)", |v| v)))
                     .collect();
                 Some(Paired {

@@ -227,7 +227,10 @@ pub struct GroupSummary {
 
 /// Keys whose values differ between runs of one configuration by design: the seed, and the
 /// length (a run continued further than its siblings still shares their earlier points).
-pub const PER_RUN_KEYS: [&str; 2] = ["learner.train.seed", "learner.train.grasps"];
+pub const PER_RUN_KEYS: [&str; 2] = [SEED_KEY, "learner.train.grasps"];
+
+/// The flattened settings key of a run's seed.
+pub const SEED_KEY: &str = "learner.train.seed";
 
 /// Summarises one group. Refuses an empty group and two runs with the same seed: one run
 /// listed twice, or two copies of a run (runs are deterministic per seed), would count as

@@ -152,12 +152,16 @@ pub fn checkpoint_dir(run: &Path) -> PathBuf {
     ck
 }
 
+/// The counters of the checkpoint in folder `ck`.
+fn read_state(ck: &Path) -> Result<TrainState> {
+    let path = ck.join("state.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| run_err(&path, e))?;
+    serde_json::from_str(&text).map_err(|e| run_err(&path, format!("corrupt: {e}")))
+}
+
 /// Training grasps behind a run's last checkpoint (what `--weights latest` evaluates).
 pub fn checkpoint_grasps(run: &Path) -> Result<usize> {
-    let ck = checkpoint_dir(run).join("state.json");
-    let text = std::fs::read_to_string(&ck).map_err(|e| run_err(&ck, e))?;
-    let st: TrainState = serde_json::from_str(&text).map_err(|e| run_err(&ck, format!("corrupt: {e}")))?;
-    Ok(st.grasps_done)
+    Ok(read_state(&checkpoint_dir(run))?.grasps_done)
 }
 
 /// Keeps the first `keep` lines of a file (used on resume to drop lines after the checkpoint).
@@ -213,9 +217,7 @@ impl Trainer {
             return Ok(fresh);
         }
         let mut t = Self::build(run, cfg, device)?;
-        let st_path = ck.join("state.json");
-        let st_text = std::fs::read_to_string(&st_path).map_err(|e| run_err(&st_path, e))?;
-        t.state = serde_json::from_str(&st_text).map_err(|e| run_err(&st_path, format!("corrupt: {e}")))?;
+        t.state = read_state(&ck)?;
         t.agent.q1.load(&ck.join("q1.safetensors"))?;
         t.agent.q2.load(&ck.join("q2.safetensors"))?;
         t.agent.opt1.load(&ck.join("opt1.safetensors"))?;
