@@ -144,6 +144,14 @@ impl Agent {
         Ok(self)
     }
 
+    /// Sets both optimisers to the rates `agent.lr_schedule` gives the SGD after the grasp
+    /// with index `grasp`.
+    pub fn use_lr_at(&mut self, grasp: usize) {
+        let (l1, l2) = self.cfg.agent.lr_at(grasp);
+        self.opt1.lr = l1;
+        self.opt2.lr = l2;
+    }
+
     pub fn snapshot(&self) -> Snapshot {
         Snapshot {
             q1: copy_vars(self.q1.var_store()),

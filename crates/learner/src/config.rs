@@ -78,6 +78,13 @@ pub struct AgentConfig {
     pub lr: f64,
     /// q2's own Adam learning rate; `None`: `lr` (the paper: one rate for both).
     pub q2_lr: Option<f64>,
+    /// Adam's rate from a training grasp on, e.g. `[{ from = 150, lr = 3e-4 }]`: `lr` for the
+    /// SGD after grasps 1–150, 3e-4 from the 151st grasp on (q2's rate, when `q2_lr` sets
+    /// one, scales by the same ratio). Empty: `lr` throughout (the paper). Why: a higher rate
+    /// learns faster from the first few successes and a lower one fits the later, larger
+    /// buffer better (stop 25 measured 6e-4 ahead after 150 grasps on `fast` and behind after
+    /// 600; README, "A learning-rate schedule").
+    pub lr_schedule: Vec<LrStep>,
     pub weight_decay: f64,
     pub grad_clamp: f64,
     pub batch: usize,
@@ -130,6 +137,24 @@ pub struct AgentConfig {
     /// the angles, it is still learning after 1000 steps when trained alone on saved buffers,
     /// and a step on it alone costs a fraction of a joint step (no q1, no L1'' targets).
     pub q2_extra_steps: usize,
+}
+
+/// One step of `agent.lr_schedule`: Adam's rate for the SGD of every grasp after the first
+/// `from` grasps.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LrStep {
+    pub from: usize,
+    pub lr: f64,
+}
+
+impl AgentConfig {
+    /// (q1's, q2's) Adam rates for the SGD that follows the grasp with index `grasp`
+    /// (`grasp` grasps done before it): the last schedule step with `from <= grasp`, else `lr`.
+    pub fn lr_at(&self, grasp: usize) -> (f64, f64) {
+        let lr = self.lr_schedule.iter().rev().find(|s| s.from <= grasp).map_or(self.lr, |s| s.lr);
+        (lr, self.q2_lr.map_or(lr, |q2| q2 * lr / self.lr))
+    }
 }
 
 /// The selection ensemble: each network's logits averaged over the exact symmetries it lacks:
@@ -195,6 +220,7 @@ impl Default for AgentConfig {
             exploration: Exploration::Boltzmann,
             lr: 1e-4,
             q2_lr: None,
+            lr_schedule: Vec::new(),
             weight_decay: 1e-5,
             grad_clamp: 1.0,
             batch: 8,
@@ -381,6 +407,14 @@ impl LearnerConfig {
         }
         if a.batch == 0 || a.buffer == 0 || !(a.lr > 0.0) || a.q2_lr.is_some_and(|l| !(l > 0.0)) {
             return bad("agent: batch, buffer, lr and q2_lr must be > 0".into());
+        }
+        for (i, s) in a.lr_schedule.iter().enumerate() {
+            if !(s.lr > 0.0 && s.lr.is_finite()) {
+                return bad(format!("agent.lr_schedule[{i}]: lr {} must be a finite number > 0", s.lr));
+            }
+            if i > 0 && s.from <= a.lr_schedule[i - 1].from {
+                return bad(format!("agent.lr_schedule[{i}]: from = {} must be greater than the step before's {}", s.from, a.lr_schedule[i - 1].from));
+            }
         }
         // Every choice runs q2 on this many crops at once; past a few hundred that is seconds
         // and gigabytes per grasp, never a useful policy.
