@@ -152,8 +152,12 @@ impl AgentConfig {
     /// (q1's, q2's) Adam rates for the SGD that follows the grasp with index `grasp`
     /// (`grasp` grasps done before it): the last schedule step with `from <= grasp`, else `lr`.
     pub fn lr_at(&self, grasp: usize) -> (f64, f64) {
-        let lr = self.lr_schedule.iter().rev().find(|s| s.from <= grasp).map_or(self.lr, |s| s.lr);
-        (lr, self.q2_lr.map_or(lr, |q2| q2 * lr / self.lr))
+        // Before the first step the rates are exactly the configured ones (no ratio), so runs
+        // without a schedule train bit for bit as before the key existed.
+        match self.lr_schedule.iter().rev().find(|s| s.from <= grasp) {
+            None => (self.lr, self.q2_lr.unwrap_or(self.lr)),
+            Some(s) => (s.lr, self.q2_lr.map_or(s.lr, |q2| q2 * (s.lr / self.lr))),
+        }
     }
 }
 

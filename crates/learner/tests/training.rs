@@ -278,7 +278,7 @@ fn lr_schedules_out_of_order_or_without_a_positive_rate_are_refused() {
     assert!(close(l.agent.lr_at(299), (3e-4, 6e-4)));
     assert!(close(l.agent.lr_at(300), (1e-4, 2e-4)));
     l.agent.lr_schedule.clear();
-    assert!(close(l.agent.lr_at(10_000), (3e-4, 6e-4)));
+    assert_eq!(l.agent.lr_at(10_000), (3e-4, 6e-4), "exactly the configured rates without a schedule");
     let from_toml = LearnerConfig::fast().with_overrides("[agent]\nlr_schedule = [{ from = 150, lr = 1e-4 }]\n").unwrap();
     assert_eq!(from_toml.agent.lr_schedule, vec![LrStep { from: 150, lr: 1e-4 }]);
 }
