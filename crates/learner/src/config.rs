@@ -80,10 +80,11 @@ pub struct AgentConfig {
     pub q2_lr: Option<f64>,
     /// Adam's rate from a training grasp on, e.g. `[{ from = 150, lr = 3e-4 }]`: `lr` for the
     /// SGD after grasps 1–150, 3e-4 from the 151st grasp on (q2's rate, when `q2_lr` sets
-    /// one, scales by the same ratio). Empty: `lr` throughout (the paper). Why: a higher rate
-    /// learns faster from the first few successes and a lower one fits the later, larger
-    /// buffer better (stop 25 measured 6e-4 ahead after 150 grasps on `fast` and behind after
-    /// 600; README, "A learning-rate schedule").
+    /// one, scales by the same ratio). Empty: `lr` throughout (the paper). Why: a schedule in
+    /// the run's config reproduces in one command what copying a run and resuming it with
+    /// `lr` edited does, and `symgrasp summary` sees it. Measured on `fast` (README, "A
+    /// learning-rate schedule"): 6e-4 for the first 150 or 300 grasps, then 3e-4, kept 6e-4's
+    /// lead after 150 grasps but not after 600, so `fast` has none.
     pub lr_schedule: Vec<LrStep>,
     pub weight_decay: f64,
     pub grad_clamp: f64,
