@@ -113,8 +113,10 @@ impl Agent {
         q1.set_precision(cfg.precision);
         q2.set_precision(cfg.precision);
         let a = &cfg.agent;
-        let opt1 = Adam::new(q1.var_store(), a.lr, a.weight_decay, a.grad_clamp);
-        let opt2 = Adam::new(q2.var_store(), a.q2_lr.unwrap_or(a.lr), a.weight_decay, a.grad_clamp);
+        // The rates of the first SGD step; `use_lr_at` follows the schedule from there.
+        let (lr1, lr2) = a.lr_at(0);
+        let opt1 = Adam::new(q1.var_store(), lr1, a.weight_decay, a.grad_clamp);
+        let opt2 = Adam::new(q2.var_store(), lr2, a.weight_decay, a.grad_clamp);
         let mask = mask_rule(cfg, &sim::config::EpisodeConfig::default());
         let z_rule = sim::config::GripperConfig::default().z_rule;
         Ok(Agent { cfg: cfg.clone(), q1, q2, opt1, opt2, device, side, border, mask, z_rule, evaluating: false })

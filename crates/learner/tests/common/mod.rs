@@ -1,5 +1,8 @@
 //! Shared by the learner's test files.
 
+// Each test file uses only some of these helpers.
+#![allow(dead_code)]
+
 use learner::train::{RunConfig, Trainer};
 use learner::{EquiNet, LearnerConfig, Q1Config, Q2Config};
 use sim::SimConfig;
@@ -8,14 +11,12 @@ use std::path::PathBuf;
 /// libtorch's generator is global and the tests of one file run in parallel threads: a test
 /// that seeds it holds this lock over the seed and the draws it needs repeatable, and so does
 /// every test whose draws could fall between them.
-#[allow(dead_code)]
 pub fn torch_rng() -> std::sync::MutexGuard<'static, ()> {
     static TORCH_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
     TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// A training run small enough for a test: one-field networks, 6 objects, seed 5.
-#[allow(dead_code)]
 pub fn tiny_run(grasps: usize) -> RunConfig {
     let mut l = LearnerConfig::fast();
     l.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 1, 1, 1], kernel: 3, head_channels: 0 };
@@ -30,7 +31,6 @@ pub fn tiny_run(grasps: usize) -> RunConfig {
     RunConfig { learner: l, sim: s }
 }
 
-#[allow(dead_code)]
 pub fn dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("symgrasp-train-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -38,7 +38,6 @@ pub fn dir(name: &str) -> PathBuf {
 }
 
 /// Every q1 weight, in parameter-name order.
-#[allow(dead_code)]
 pub fn q1_weights(t: &Trainer) -> Vec<f32> {
     let v = t.agent.q1.var_store().variables();
     let mut names: Vec<_> = v.keys().cloned().collect();
