@@ -54,6 +54,9 @@ pub struct Agent {
     /// The simulator's grasp-height rule, which `Q2Input::MinusGraspZ` subtracts from each crop;
     /// `with_sim_rules` sets the run's (and refuses a rule other than the patch rule with it).
     z_rule: sim::config::ZRule,
+    /// The finger-clearance check of `agent.finger_clearance` (None when off), with the
+    /// run's gripper and view once `with_sim_rules` has set them.
+    fingers: Option<sim::clearance::FingerClearance>,
     /// Whether choices are test choices (`set_evaluating`), for `Ensemble::Test`.
     evaluating: bool,
 }
@@ -67,6 +70,25 @@ fn mask_rule(cfg: &LearnerConfig, episode: &sim::config::EpisodeConfig) -> sim::
         rule.mask_dilation = d;
     }
     rule
+}
+
+/// The finger-clearance check `agent.finger_clearance` asks for, on a simulator's geometry.
+fn finger_check(cfg: &LearnerConfig, sim: &sim::SimConfig) -> Option<sim::clearance::FingerClearance> {
+    cfg.agent.finger_clearance.map(|c| sim::clearance::FingerClearance::new(sim, c))
+}
+
+/// Per angle index at a heightmap pixel, whether the open fingers land clear
+/// (`FingerClearance::grasp_clear`); every angle without a check or a heightmap.
+fn clear_angles(fingers: Option<&sim::clearance::FingerClearance>, grid: Option<&Grid<f32>>, row: usize, col: usize, angles: usize) -> Vec<bool> {
+    match (fingers, grid) {
+        (Some(f), Some(g)) => (0..angles)
+            .map(|k| {
+                let a = sim::GraspAction::at_pixel(row, col, k, angles);
+                f.grasp_clear(g, a.row, a.col, a.theta)
+            })
+            .collect(),
+        _ => vec![true; angles],
+    }
 }
 
 /// A copy of everything an SGD step changes: both networks' weights and both optimisers.
@@ -119,7 +141,8 @@ impl Agent {
         let opt2 = Adam::new(q2.var_store(), lr2, a.weight_decay, a.grad_clamp);
         let mask = mask_rule(cfg, &sim::config::EpisodeConfig::default());
         let z_rule = sim::config::GripperConfig::default().z_rule;
-        Ok(Agent { cfg: cfg.clone(), q1, q2, opt1, opt2, device, side, border, mask, z_rule, evaluating: false })
+        let fingers = finger_check(cfg, &sim::SimConfig::default());
+        Ok(Agent { cfg: cfg.clone(), q1, q2, opt1, opt2, device, side, border, mask, z_rule, fingers, evaluating: false })
     }
 
     /// Uses the run's action-mask rule (its `episode` settings) and grasp-height rule
@@ -143,6 +166,7 @@ impl Agent {
         }
         self.mask = mask_rule(&self.cfg, &sim.episode);
         self.z_rule = sim.gripper.z_rule.clone();
+        self.fingers = finger_check(&self.cfg, sim);
         Ok(self)
     }
 
@@ -370,6 +394,12 @@ impl Agent {
         n > 1
     }
 
+    /// Per angle index at a heightmap pixel, whether `agent.finger_clearance` lets the open
+    /// fingers land there; every angle when the check is off.
+    pub fn clear_angles(&self, heightmap: &Grid<f32>, row: usize, col: usize) -> Vec<bool> {
+        clear_angles(self.fingers.as_ref(), Some(heightmap), row, col, self.angles())
+    }
+
     /// Chooses a grasp for one heightmap. `random`: uniform over the mask (any action pixel if
     /// it is empty) and a uniform angle; else Boltzmann draws at temperature `tau`.
     pub fn select<R: Rng>(&mut self, heightmap: &[f32], mask: &Grid<bool>, tau: f64, random: bool, rng: &mut R) -> Result<Choice> {
@@ -392,9 +422,24 @@ impl Agent {
         let masked: Vec<(usize, usize)> = region.iter().copied().filter(|&(r, c)| mask[(r, c)]).collect();
         let candidates = if masked.is_empty() { &region } else { &masked };
         let angles = self.angles();
+        // The heightmap as a grid for the finger-clearance check (only when it is on).
+        let grid = self.fingers.as_ref().map(|_| Grid { rows: n, cols: n, data: heightmap.to_vec() });
+        let fingers = self.fingers.clone();
+        let clear_at = |r: usize, c: usize| clear_angles(fingers.as_ref(), grid.as_ref(), r, c, angles);
         if random {
-            let (row, col) = candidates[rng.random_range(0..candidates.len())];
-            return Ok(Choice { row, col, angle: rng.random_range(0..angles), q1: f32::NAN, q2: vec![], random: true });
+            // Uniform over the mask pixels and the clear angles there; a pixel without a clear
+            // angle is redrawn up to 10 times, then kept with every angle.
+            let mut tries = 0;
+            loop {
+                let (row, col) = candidates[rng.random_range(0..candidates.len())];
+                let clear = clear_at(row, col);
+                let ok: Vec<usize> = (0..angles).filter(|&k| clear[k]).collect();
+                if !ok.is_empty() || tries == 10 {
+                    let angle = if ok.is_empty() { rng.random_range(0..angles) } else { ok[rng.random_range(0..ok.len())] };
+                    return Ok(Choice { row, col, angle, q1: f32::NAN, q2: vec![], random: true });
+                }
+                tries += 1;
+            }
         }
         self.set_eval(true);
         let out = tch::no_grad(|| -> Result<(Vec<f32>, Tensor)> {
@@ -410,13 +455,19 @@ impl Agent {
             }
         };
         let logits: Vec<f64> = candidates.iter().map(|&(r, c)| q1[r * n + c] as f64 / tau).collect();
+        // A pixel passes when its crop has something in its centre (with the crop check) and
+        // some angle there is clear (with the finger-clearance check).
+        let crop_check = self.cfg.agent.crop_check;
+        let acceptable = |p: (usize, usize)| {
+            (!crop_check || Self::crop_has_object(heightmap, n, p.0, p.1)) && clear_at(p.0, p.1).iter().any(|&c| c)
+        };
         let picks = if self.cfg.agent.rerank_pixels > 1 {
-            self.rerank_candidates(heightmap, candidates, &logits, rng)
+            self.rerank_candidates(candidates, &logits, &acceptable, rng)
         } else {
             let mut pick = candidates[draw(rng, &logits)];
-            if self.cfg.agent.crop_check {
+            if crop_check || self.fingers.is_some() {
                 for _ in 0..10 {
-                    if Self::crop_has_object(heightmap, n, pick.0, pick.1) {
+                    if acceptable(pick) {
                         break;
                     }
                     pick = candidates[draw(rng, &logits)];
@@ -431,18 +482,30 @@ impl Agent {
         });
         self.set_eval(false);
         let q2 = q2?;
-        // One draw over every (pixel, angle) pair rated: with one pixel, q2's angle draw.
-        let j = draw(rng, &q2.iter().map(|v| *v as f64 / angle_tau).collect::<Vec<_>>());
+        // One draw over every (pixel, angle) pair rated: with one pixel, q2's angle draw. With
+        // the finger-clearance check, over the clear pairs only (all of them when none is).
+        let clear: Vec<bool> = picks.iter().flat_map(|&(r, c)| clear_at(r, c)).collect();
+        let any_clear = clear.iter().any(|&c| c);
+        let pair_logits: Vec<f64> =
+            q2.iter().zip(&clear).map(|(v, &ok)| if ok || !any_clear { *v as f64 / angle_tau } else { f64::NEG_INFINITY }).collect();
+        let j = draw(rng, &pair_logits);
         let (pick, angle) = (picks[j / angles], j % angles);
         let q2 = q2[(j / angles) * angles..(j / angles + 1) * angles].to_vec();
         Ok(Choice { row: pick.0, col: pick.1, angle, q1: q1[pick.0 * n + pick.1], q2, random: false })
     }
 
     /// `rerank_pixels` distinct pixels drawn without replacement from the Boltzmann policy
-    /// of q1 (the largest Gumbel-perturbed logits: the order of successive draws), skipping,
-    /// with the crop check, pixels whose crop has almost nothing in its centre; the first
+    /// of q1 (the largest Gumbel-perturbed logits: the order of successive draws), skipping
+    /// pixels that are not `acceptable` (with the crop check, those whose crop has almost
+    /// nothing in its centre; with the finger check, those without a clear angle); the first
     /// drawn when none passes within the first 10 + `rerank_pixels` draws.
-    fn rerank_candidates<R: Rng>(&self, heightmap: &[f32], candidates: &[(usize, usize)], logits: &[f64], rng: &mut R) -> Vec<(usize, usize)> {
+    fn rerank_candidates<R: Rng>(
+        &self,
+        candidates: &[(usize, usize)],
+        logits: &[f64],
+        acceptable: &dyn Fn((usize, usize)) -> bool,
+        rng: &mut R,
+    ) -> Vec<(usize, usize)> {
         let want = self.cfg.agent.rerank_pixels.min(candidates.len());
         let mut keys: Vec<(f64, usize)> = logits
             .iter()
@@ -456,7 +519,7 @@ impl Agent {
         let mut picks = Vec::with_capacity(want);
         for &(_, i) in keys.iter().take(want + 10) {
             let (r, c) = candidates[i];
-            if !self.cfg.agent.crop_check || Self::crop_has_object(heightmap, self.side, r, c) {
+            if acceptable((r, c)) {
                 picks.push((r, c));
                 if picks.len() == want {
                     break;

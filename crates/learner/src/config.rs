@@ -138,6 +138,16 @@ pub struct AgentConfig {
     /// the angles, it is still learning after 1000 steps when trained alone on saved buffers,
     /// and a step on it alone costs a fraction of a joint step (no q1, no L1'' targets).
     pub q2_extra_steps: usize,
+    /// Leave out the angles whose open fingers would land on something, metres; `None`: off
+    /// (the paper). With `Some(c)`, an angle at the chosen pixel is drawn only where both
+    /// finger footprints lie on the tray floor below the grasp height + c on the heightmap
+    /// (`sim::clearance::FingerClearance`, the scripted heuristic's check, 5 mm there); a
+    /// pixel with no such angle is redrawn, up to 10 times with the crop check, and kept with
+    /// every angle after that. Random grasps follow the same rule. Why: a third of the
+    /// learned policy's failures are descents blocked by a finger landing on the target or a
+    /// neighbour (README, "Where the trained agent fails"), a fact the heightmap shows and a
+    /// robot can check, which q2 learns only slowly from one outcome per grasp.
+    pub finger_clearance: Option<f32>,
 }
 
 /// One step of `agent.lr_schedule`: Adam's rate for the SGD of every grasp after the first
@@ -247,6 +257,7 @@ impl Default for AgentConfig {
             ensemble: Ensemble::Off,
             aux_outcome_weight: 0.0,
             q2_extra_steps: 0,
+            finger_clearance: None,
         }
     }
 }
@@ -425,6 +436,9 @@ impl LearnerConfig {
         // and gigabytes per grasp, never a useful policy.
         if a.rerank_pixels > 256 {
             return bad(format!("agent.rerank_pixels {} must be at most 256 (0 or 1: the paper's sequential choice)", a.rerank_pixels));
+        }
+        if a.finger_clearance.is_some_and(|c| !(c.is_finite() && c >= 0.0)) {
+            return bad(format!("agent.finger_clearance {} must be a finite number of metres ≥ 0", a.finger_clearance.unwrap_or_default()));
         }
         if a.q2_extra_steps > 64 {
             return bad(format!("agent.q2_extra_steps {} must be at most 64", a.q2_extra_steps));

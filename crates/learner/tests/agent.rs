@@ -826,3 +826,51 @@ fn q2_step_trains_q2_alone() {
     let q1_after = q1_vars(&agent);
     assert!(q1_before.len() == q1_after.len() && q1_before.iter().zip(&q1_after).all(|((n, a), (m, b))| n == m && a.equal(b)), "q1 must not change");
 }
+
+/// `agent.finger_clearance`: at a pixel on a narrow, long block, every angle drawn (random or
+/// by q2, hot enough that every angle would come up) is one whose open fingers land on the
+/// floor beside the block; without the key the other angles are drawn too. Bad values are refused.
+#[test]
+fn finger_clearance_draws_only_clear_angles() {
+    let side = 64;
+    let mut sim_cfg = SimConfig::default();
+    sim_cfg.view.pixels = side;
+    sim_cfg.view.size = 0.2; // 3.125 mm per pixel, as the default view
+    sim_cfg.tray.floor_size = 0.2;
+    // A 4-cm-tall block 6 px (1.9 cm) across the rows and 38 px (12 cm) along the columns.
+    let map: Vec<f32> = (0..side * side)
+        .map(|i| if (29..35).contains(&(i / side)) && (13..51).contains(&(i % side)) { 0.04 } else { 0.0 })
+        .collect();
+    let mut mask = Grid::filled(side, side, false);
+    mask[(32, 32)] = true;
+    let grid = Grid { rows: side, cols: side, data: map.clone() };
+    let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+    let mut drawn = |clearance: Option<f32>| {
+        let mut agent = tiny(side, 8, 0);
+        agent.cfg.agent.finger_clearance = clearance;
+        let mut agent = agent.with_sim_rules(&sim_cfg).unwrap();
+        let clear = agent.clear_angles(&grid, 32, 32);
+        let mut seen = std::collections::BTreeSet::new();
+        for random in [true, false] {
+            for _ in 0..60 {
+                let ch = agent.select_tempered(&map, &mask, 0.01, 1e3, random, &mut rng).unwrap();
+                assert_eq!((ch.row, ch.col), (32, 32));
+                seen.insert(ch.angle);
+            }
+        }
+        (clear, seen)
+    };
+    let (clear, seen) = drawn(Some(0.005));
+    // θ = 0 closes across the block (clear); θ = π/2 along it, onto the block (not clear).
+    assert!(clear[0] && !clear[4], "clear angles {clear:?}");
+    assert!(seen.iter().all(|&a| clear[a]), "drew {seen:?}, clear {clear:?}");
+    let (all, seen_without) = drawn(None);
+    assert_eq!(all, vec![true; 8]);
+    assert!(seen_without.iter().any(|&a| !clear[a]), "without the check only {seen_without:?}");
+
+    let mut cfg = LearnerConfig::fast();
+    for bad in [-0.01, f32::NAN] {
+        cfg.agent.finger_clearance = Some(bad);
+        assert!(cfg.validate(128).unwrap_err().to_string().contains("finger_clearance"));
+    }
+}

@@ -42,7 +42,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         let obs = env.observe().clone();
         let mask = env.action_mask();
-        let cand: Vec<(usize, usize)> = (0..mask.rows).flat_map(|r| (0..mask.cols).map(move |c| (r, c))).filter(|&(r, c)| *mask.get(r, c)).collect();
+        let cand = mask.true_cells();
         if cand.is_empty() {
             ep += 1;
             env.reset(ep)?;

@@ -47,6 +47,13 @@ impl<T> Grid<T> {
     }
 }
 
+impl Grid<bool> {
+    /// The (row, col) of every true cell, row by row (e.g. the pixels of an action mask).
+    pub fn true_cells(&self) -> Vec<(usize, usize)> {
+        (0..self.rows).flat_map(|r| (0..self.cols).map(move |c| (r, c))).filter(|&(r, c)| *self.get(r, c)).collect()
+    }
+}
+
 impl<T> std::ops::Index<(usize, usize)> for Grid<T> {
     type Output = T;
     fn index(&self, (r, c): (usize, usize)) -> &T {

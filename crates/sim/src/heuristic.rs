@@ -6,10 +6,9 @@
 use rand::seq::SliceRandom;
 use rand::Rng;
 
+use crate::clearance::FingerClearance;
 use crate::config::SimConfig;
 use crate::env::{GraspAction, Observation};
-use crate::grasp::grasp_height;
-use crate::gripper::Gripper;
 
 #[derive(Clone, Debug)]
 pub struct Heuristic {
@@ -29,31 +28,6 @@ impl Default for Heuristic {
 }
 
 impl Heuristic {
-    /// Whether both open fingers, centred at (row, col) ± the open offset along θ, land on
-    /// the tray floor below `z + clearance` everywhere in their footprint.
-    fn fingers_clear(&self, obs: &Observation, config: &SimConfig, row: f32, col: f32, theta: f32, z: f32) -> bool {
-        let view = &config.view;
-        let res = view.resolution();
-        let g = &config.gripper;
-        let open = Gripper::open_offset(g) / res;
-        let [thick, wide, _] = g.finger_size.map(|s| s / res / 2.0);
-        let half_floor = config.tray.floor_size / 2.0;
-        let (s, c) = theta.sin_cos();
-        let (ti, wi) = (thick.ceil() as i64, wide.ceil() as i64);
-        [-1.0f32, 1.0].iter().all(|side| {
-            let (fr, fc) = (row + side * open * c, col + side * open * s);
-            (-ti..=ti).all(|u| {
-                (-wi..=wi).all(|v| {
-                    let r = fr + u as f32 * c - v as f32 * s;
-                    let cc = fc + u as f32 * s + v as f32 * c;
-                    let [x, y] = view.pixel_to_world(r, cc);
-                    let inside = (x - view.center[0]).abs() < half_floor && (y - view.center[1]).abs() < half_floor;
-                    inside && obs.heightmap.get_checked(r.round() as i64, cc.round() as i64).is_some_and(|h| *h < z + self.clearance)
-                })
-            })
-        })
-    }
-
     pub fn choose<R: Rng>(&self, obs: &Observation, config: &SimConfig, rng: &mut R) -> Option<GraspAction> {
         let res = config.view.resolution();
         let n = config.view.pixels;
@@ -71,6 +45,7 @@ impl Heuristic {
         candidates.shuffle(rng);
         let g = &config.gripper;
         let wide = g.finger_size[1] / res / 2.0;
+        let clear = FingerClearance::new(config, self.clearance);
         for id in candidates {
             let px = &pixels[id];
             let (mr, mc, major) = crate::grid::principal_axis(px);
@@ -97,8 +72,7 @@ impl Heuristic {
                     if !(lo.is_finite() && (hi - lo + 1.0) * res <= g.max_opening - self.width_margin && lo < 0.0 && hi > 0.0) {
                         continue;
                     }
-                    let z = grasp_height(&obs.heightmap, cr, cc, theta, &g.z_rule);
-                    if self.fingers_clear(obs, config, cr, cc, theta, z) {
+                    if clear.grasp_clear(&obs.heightmap, cr, cc, theta) {
                         return Some(GraspAction { row: cr, col: cc, theta });
                     }
                 }

@@ -4,6 +4,7 @@
 //!
 //! Start at [`env::BinPickingEnv`]; the pixel and angle conventions are in [`grid`].
 
+pub mod clearance;
 pub mod clock;
 pub mod config;
 pub mod env;
