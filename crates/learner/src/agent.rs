@@ -74,7 +74,7 @@ fn mask_rule(cfg: &LearnerConfig, episode: &sim::config::EpisodeConfig) -> sim::
 
 /// The finger-clearance check `agent.finger_clearance` asks for, on a simulator's geometry.
 fn finger_check(cfg: &LearnerConfig, sim: &sim::SimConfig) -> Option<sim::clearance::FingerClearance> {
-    cfg.agent.finger_clearance.map(|c| sim::clearance::FingerClearance::new(sim, c))
+    cfg.agent.finger_clearance.map(|c| sim::clearance::FingerClearance::new(sim, c as f32))
 }
 
 /// Per angle index at a heightmap pixel, whether the open fingers land clear

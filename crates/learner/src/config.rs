@@ -147,7 +147,7 @@ pub struct AgentConfig {
     /// learned policy's failures are descents blocked by a finger landing on the target or a
     /// neighbour (README, "Where the trained agent fails"), a fact the heightmap shows and a
     /// robot can check, which q2 learns only slowly from one outcome per grasp.
-    pub finger_clearance: Option<f32>,
+    pub finger_clearance: Option<f64>,
 }
 
 /// One step of `agent.lr_schedule`: Adam's rate for the SGD of every grasp after the first

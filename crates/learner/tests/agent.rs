@@ -845,7 +845,7 @@ fn finger_clearance_draws_only_clear_angles() {
     mask[(32, 32)] = true;
     let grid = Grid { rows: side, cols: side, data: map.clone() };
     let mut rng = rand::rngs::StdRng::seed_from_u64(9);
-    let mut drawn = |clearance: Option<f32>| {
+    let mut drawn = |clearance: Option<f64>| {
         let mut agent = tiny(side, 8, 0);
         agent.cfg.agent.finger_clearance = clearance;
         let mut agent = agent.with_sim_rules(&sim_cfg).unwrap();
@@ -869,7 +869,7 @@ fn finger_clearance_draws_only_clear_angles() {
     assert!(seen_without.iter().any(|&a| !clear[a]), "without the check only {seen_without:?}");
 
     let mut cfg = LearnerConfig::fast();
-    for bad in [-0.01, f32::NAN] {
+    for bad in [-0.01, f64::NAN] {
         cfg.agent.finger_clearance = Some(bad);
         assert!(cfg.validate(128).unwrap_err().to_string().contains("finger_clearance"));
     }
