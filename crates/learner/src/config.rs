@@ -146,7 +146,9 @@ pub struct AgentConfig {
     /// every angle after that. Random grasps follow the same rule. Why: a third of the
     /// learned policy's failures are descents blocked by a finger landing on the target or a
     /// neighbour (README, "Where the trained agent fails"), a fact the heightmap shows and a
-    /// robot can check, which q2 learns only slowly from one outcome per grasp.
+    /// robot can check, which q2 learns only slowly from one outcome per grasp. Measured on
+    /// `fast` at 5 mm (README, stop 27): an untrained agent's test success nearly doubles
+    /// (0.41 against 0.22), level after 150 grasps, 0.03 behind after 600; off by default.
     pub finger_clearance: Option<f64>,
 }
 
