@@ -47,8 +47,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let q = agent.selection_q1_logits(&hm)?.sigmoid().view([-1]).to_kind(Kind::Float);
                 Ok((Vec::<f32>::try_from(&q)?, hm))
             })?;
-            let mut order: Vec<(usize, usize)> =
-                (0..side).flat_map(|r| (0..side).map(move |cc| (r, cc))).filter(|&(r, cc)| mask[(r, cc)]).collect();
+            let mut order = mask.true_cells();
             order.sort_by(|x, y| q1map[y.0 * side + y.1].total_cmp(&q1map[x.0 * side + x.1]));
             let mut taken = vec![(c.row, c.col)];
             for &(r, cc) in &order {

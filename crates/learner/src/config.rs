@@ -439,8 +439,8 @@ impl LearnerConfig {
         if a.rerank_pixels > 256 {
             return bad(format!("agent.rerank_pixels {} must be at most 256 (0 or 1: the paper's sequential choice)", a.rerank_pixels));
         }
-        if a.finger_clearance.is_some_and(|c| !(c.is_finite() && c >= 0.0)) {
-            return bad(format!("agent.finger_clearance {} must be a finite number of metres ≥ 0", a.finger_clearance.unwrap_or_default()));
+        if let Some(c) = a.finger_clearance.filter(|c| !(c.is_finite() && *c >= 0.0)) {
+            return bad(format!("agent.finger_clearance {c} must be a finite number of metres ≥ 0"));
         }
         if a.q2_extra_steps > 64 {
             return bad(format!("agent.q2_extra_steps {} must be at most 64", a.q2_extra_steps));

@@ -39,25 +39,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         let hm = env.observe().heightmap.clone();
         let (r, c) = cand[rng.random_range(0..cand.len())];
-        let mut outcomes = Vec::with_capacity(8);
-        for k in 0..8 {
-            let action = GraspAction::at_pixel(r, c, k, 8);
-            let ok = env.preview(action)?.success;
-            outcomes.push(ok);
-            for (i, check) in checks.iter().enumerate() {
-                let clear = check.grasp_clear(&hm, action.row, action.col, action.theta) as usize;
-                table[i][clear].1 += 1;
-                table[i][clear].0 += ok as usize;
+        let actions: Vec<GraspAction> = (0..8).map(|k| GraspAction::at_pixel(r, c, k, 8)).collect();
+        // clear[i][k]: the check at CLEARANCES[i] calls angle k clear.
+        let clear: Vec<Vec<bool>> =
+            checks.iter().map(|check| actions.iter().map(|a| check.grasp_clear(&hm, a.row, a.col, a.theta)).collect()).collect();
+        let outcomes = actions.iter().map(|a| Ok(env.preview(*a)?.success)).collect::<Result<Vec<bool>, sim::SimError>>()?;
+        with_success += outcomes.iter().any(|&o| o) as usize;
+        for (i, clear) in clear.iter().enumerate() {
+            for (k, &ok) in outcomes.iter().enumerate() {
+                table[i][clear[k] as usize].1 += 1;
+                table[i][clear[k] as usize].0 += ok as usize;
             }
-        }
-        if outcomes.iter().any(|&o| o) {
-            with_success += 1;
-        }
-        for (i, check) in checks.iter().enumerate() {
-            let clear: Vec<bool> = (0..8).map(|k| {
-                let action = GraspAction::at_pixel(r, c, k, 8);
-                check.grasp_clear(&hm, action.row, action.col, action.theta)
-            }).collect();
             pixels_with_clear[i] += clear.iter().any(|&x| x) as usize;
             kept[i] += (0..8).any(|k| clear[k] && outcomes[k]) as usize;
         }

@@ -87,7 +87,7 @@ impl Oracle {
                 let left = env.objects_left().min(count);
                 let mask = env.action_mask();
                 let side = mask.rows;
-                let on: Vec<(usize, usize)> = (0..side).flat_map(|r| (0..mask.cols).map(move |c| (r, c))).filter(|&(r, c)| mask[(r, c)]).collect();
+                let on = mask.true_cells();
                 let first = self.heuristic.choose(env.observe(), env.config(), &mut rng);
                 let (mut found, mut action, mut tried) = (false, None, 0);
                 while tried < candidates && !found {
