@@ -125,6 +125,11 @@ fn flatten(prefix: &str, v: &toml::Value, out: &mut BTreeMap<String, String>) {
                 flatten(&key, x, out);
             }
         }
+        // The config's f32 fields reach TOML as f64 (0.003 as 0.003000000026077032): print
+        // such a value as the f32 it came from, the way `config.toml` writes it.
+        toml::Value::Float(x) if (*x as f32) as f64 == *x => {
+            out.insert(prefix.to_string(), toml::Value::Float((*x as f32).to_string().parse().unwrap_or(*x)).to_string());
+        }
         other => {
             out.insert(prefix.to_string(), other.to_string());
         }

@@ -118,6 +118,14 @@ fn summary_refuses_what_would_mislead_it() {
     // runs of one group that differ in a setting are flagged; seed and length are not
     let mixed = summarise("mixed", &[RunRecord::load(&r1).unwrap(), RunRecord::load(&r3).unwrap()]).unwrap();
     assert_eq!(mixed.inconsistent, vec!["learner.agent.lr".to_string()]);
+    // an f32 setting reads as written (0.005), not as its f64 widening (0.004999999888241291)
+    let r4 = d.join("r4");
+    write_run(&r4, 4, 3e-4, [0.2, 0.5, 0.6], (60, 90));
+    let mut cfg: RunConfig = RunConfig::from_toml(&std::fs::read_to_string(r4.join("config.toml")).unwrap()).unwrap();
+    cfg.sim.gripper.pad_torsion_radius = 0.005;
+    std::fs::write(r4.join("config.toml"), toml::to_string(&cfg).unwrap()).unwrap();
+    let rec = RunRecord::load(&r4).unwrap();
+    assert_eq!(rec.settings["sim.gripper.pad_torsion_radius"], "0.005");
 
     // a folder that is not a run, and a malformed line, are named
     let e = RunRecord::load(&d.join("nothing")).unwrap_err().to_string();
