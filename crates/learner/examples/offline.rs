@@ -9,7 +9,12 @@
 //! run's learner TOML if it changed the networks; TRAIN = 0 STEPS = 0 just scores them);
 //! `OFFLINE_TEST=N` ends with N greedy test grasps on the training runs' evaluation episodes; `OFFLINE_ON_TRAIN=1`
 //! scores on the training grasps themselves; `OFFLINE_BUFFER=RUN/checkpoint` trains on a run's
-//! replay buffer (with its Adam state) instead of the random grasps.
+//! replay buffer (with its Adam state) instead of the random grasps; `OFFLINE_FRESH=1` with it
+//! leaves the Adam state fresh (for fresh networks: how far does a refit from scratch on the
+//! data of a whole run get, against the online networks that gathered it?);
+//! `OFFLINE_SAVE=DIR` writes the networks at every report to DIR/q1_STEP.safetensors and
+//! DIR/q2_STEP.safetensors (a run's `models/` naming, so `symgrasp eval --weights STEP` on a
+//! copy of the run scores them on its usual test episodes).
 
 use learner::augment::sample_augment;
 use learner::replay::{Grasp, ReplayBuffer};
@@ -61,8 +66,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let dir = std::path::PathBuf::from(dir);
             let named = Tensor::read_safetensors(dir.join("buffer.safetensors"))?;
             let buf = ReplayBuffer::from_tensors(&named)?;
-            agent.opt1.load(&dir.join("opt1.safetensors"))?;
-            agent.opt2.load(&dir.join("opt2.safetensors"))?;
+            if std::env::var("OFFLINE_FRESH").is_err() {
+                agent.opt1.load(&dir.join("opt1.safetensors"))?;
+                agent.opt2.load(&dir.join("opt2.safetensors"))?;
+            }
             println!("{{\"buffer_grasps\":{}}}", buf.grasps());
             Some(buf)
         }
@@ -127,8 +134,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
         })
     };
+    let save_dir = std::env::var("OFFLINE_SAVE").ok().map(std::path::PathBuf::from);
+    if let Some(d) = &save_dir {
+        std::fs::create_dir_all(d)?;
+    }
     for s in 0..=steps {
         if s % (steps / 6).max(1) == 0 {
+            if let Some(d) = &save_dir {
+                use learner::networks::EquiNet;
+                agent.q1.save(&d.join(format!("q1_{s:06}.safetensors")))?;
+                agent.q2.save(&d.join(format!("q2_{s:06}.safetensors")))?;
+            }
             // Mean losses of the steps since the last report (the same for both weight sets).
             let n = terms.len().max(1) as f64;
             let mean = |f: &dyn Fn(&learner::agent::LossTerms) -> f64| terms.iter().map(f).sum::<f64>() / n;
