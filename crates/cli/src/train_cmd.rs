@@ -4,7 +4,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use learner::summary::{append_eval_record, EvalRecord};
-use learner::train::{checkpoint_dir, checkpoint_grasps, evaluate, stream, EvalProtocol, RunConfig, Trainer};
+use learner::train::{checkpoint_dir, checkpoint_grasps, evaluate, model_paths, stream, EvalProtocol, RunConfig, Trainer};
 use learner::{Agent, EquiNet, LearnerConfig};
 use learner::config::Ensemble;
 use sim::heuristic::median;
@@ -209,7 +209,8 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         (checkpoint_grasps(&args.run)?, ck.join("q1.safetensors"), ck.join("q2.safetensors"))
     } else {
         let g: usize = args.weights.parse().context("--weights must be 'latest' or a grasp count")?;
-        (g, args.run.join(format!("models/q1_{g:06}.safetensors")), args.run.join(format!("models/q2_{g:06}.safetensors")))
+        let (q1, q2) = model_paths(&args.run.join("models"), g);
+        (g, q1, q2)
     };
     agent.q1.load(&p1)?;
     agent.q2.load(&p2)?;

@@ -142,8 +142,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if s % (steps / 6).max(1) == 0 {
             if let Some(d) = &save_dir {
                 use learner::networks::EquiNet;
-                agent.q1.save(&d.join(format!("q1_{s:06}.safetensors")))?;
-                agent.q2.save(&d.join(format!("q2_{s:06}.safetensors")))?;
+                let (q1, q2) = learner::train::model_paths(d, s);
+                agent.q1.save(&q1)?;
+                agent.q2.save(&q2)?;
             }
             // Mean losses of the steps since the last report (the same for both weight sets).
             let n = terms.len().max(1) as f64;

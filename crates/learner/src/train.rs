@@ -143,6 +143,13 @@ pub(crate) fn append_line(path: &Path, line: &str) -> Result<()> {
     f.write_all(format!("{line}\n").as_bytes()).map_err(|e| run_err(path, e))
 }
 
+/// The q1 and q2 weight files saved in a `models/` folder after `grasps` grasps: one naming
+/// for the trainer that writes them, `symgrasp eval --weights` that reads them, and the
+/// diagnostics that write networks for it to score.
+pub fn model_paths(models: &Path, grasps: usize) -> (PathBuf, PathBuf) {
+    (models.join(format!("q1_{grasps:06}.safetensors")), models.join(format!("q2_{grasps:06}.safetensors")))
+}
+
 /// The folder of a run's last checkpoint.
 pub fn checkpoint_dir(run: &Path) -> PathBuf {
     let ck = run.join("checkpoint");
@@ -377,9 +384,9 @@ impl Trainer {
             wall_s: self.state.wall_s,
         };
         append_line(&self.run.join("metrics.jsonl"), &serde_json::to_string(&p).expect("serialisable"))?;
-        let m = self.run.join("models");
-        self.agent.q1.save(&m.join(format!("q1_{:06}.safetensors", p.grasps)))?;
-        self.agent.q2.save(&m.join(format!("q2_{:06}.safetensors", p.grasps)))?;
+        let (q1, q2) = model_paths(&self.run.join("models"), p.grasps);
+        self.agent.q1.save(&q1)?;
+        self.agent.q2.save(&q2)?;
         self.state.evals.push(p.clone());
         Ok(p)
     }
