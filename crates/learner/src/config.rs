@@ -66,7 +66,7 @@ pub struct AgentConfig {
     /// Training temperature of q2's angle draw; `None`: `train_tau` (the paper: one for both).
     /// q2 learns only the angles it executes, so a hotter angle draw tries the angles it ranks
     /// second more often at the pixels q1 picks. With `rerank_pixels` it is the temperature of
-    /// the joint (pixel, angle) draw. Measured at 0.02 on `lite` (stop 23, README): slower
+    /// the joint (pixel, angle) draw. Measured at 0.02 on `lite` (stop 23, docs/experiments.md): slower
     /// early, level after 600 grasps.
     pub train_angle_tau: Option<f64>,
     pub test_tau: f64,
@@ -82,7 +82,7 @@ pub struct AgentConfig {
     /// SGD after grasps 1–150, 3e-4 from the 151st grasp on (q2's rate, when `q2_lr` sets
     /// one, scales by the same ratio). Empty: `lr` throughout (the paper). Why: a schedule in
     /// the run's config reproduces in one command what copying a run and resuming it with
-    /// `lr` edited does, and `symgrasp summary` sees it. Measured on `fast` (README, "A
+    /// `lr` edited does, and `symgrasp summary` sees it. Measured on `fast` (docs/experiments.md, "A
     /// learning-rate schedule"): 6e-4 for the first 150 or 300 grasps, then 3e-4, kept 6e-4's
     /// lead after 150 grasps but not after 600, so `fast` has none.
     pub lr_schedule: Vec<LrStep>,
@@ -105,7 +105,7 @@ pub struct AgentConfig {
     /// the original's `dilation_aperture` 4). In the original it is the agent's parameter, and
     /// its scripts sweep it. Why smaller: the 4-px disk lets the gripper centre land up to
     /// 1.2 cm beside an object on the floor, where a greedy policy closed on nothing and, the
-    /// scene unchanged, did so again until the episode ended (stop 24, README).
+    /// scene unchanged, did so again until the episode ended (stop 24, docs/experiments.md).
     pub mask_dilation: Option<usize>,
     /// k of L1'' (pixels drawn from softmax(q1) per sample, q1 trained towards max q2 there); 0 = off.
     pub boltzmann_pixels: usize,
@@ -145,9 +145,9 @@ pub struct AgentConfig {
     /// pixel with no such angle is redrawn, up to 10 times with the crop check, and kept with
     /// every angle after that. Random grasps follow the same rule. Why: a third of the
     /// learned policy's failures are descents blocked by a finger landing on the target or a
-    /// neighbour (README, "Where the trained agent fails"), a fact the heightmap shows and a
+    /// neighbour (docs/experiments.md, "Where the trained agent fails"), a fact the heightmap shows and a
     /// robot can check, which q2 learns only slowly from one outcome per grasp. Measured on
-    /// `fast` at 5 mm (README, stop 27): an untrained agent's test success nearly doubles
+    /// `fast` at 5 mm (docs/experiments.md, stop 27): an untrained agent's test success nearly doubles
     /// (0.41 against 0.22), level after 150 grasps, 0.03 behind after 600; off by default.
     pub finger_clearance: Option<f64>,
 }
@@ -296,7 +296,7 @@ pub struct LearnerConfig {
     /// above the floor (tray walls, objects), so a stem field whose filter sums below zero is
     /// negative almost everywhere and its ReLU passes nothing; with the `fast` stem's two
     /// fields, 7 of 32 initialisations started with a stem under 10 % active, and some kept a
-    /// constant Q map for hundreds of grasps (README, "Dead units in the small q1"). Centred,
+    /// constant Q map for hundreds of grasps (docs/experiments.md, "Dead units in the small q1"). Centred,
     /// every filter sees both signs.
     #[serde(default)]
     pub q1_centre_input: bool,
@@ -335,17 +335,17 @@ impl LearnerConfig {
     }
 
     /// The default: the same architecture, narrower, with q1 at half resolution; sized by
-    /// measurement (see the README) to keep the paper's sample efficiency at a fraction of
-    /// the compute.
+    /// measurement (docs/experiments.md, "Medium networks") to approach the paper's sample
+    /// efficiency at a fraction of the compute.
     pub fn fast() -> Self {
         LearnerConfig {
             preset: "fast".into(),
             // Half the paper's fields in both networks (q1 [8, 16, 32, 64] with the paper's
             // 16-scalar head, on the heightmap pooled to 64×64; q2 [4, 8, 16, 32]): a quarter
-            // of the paper's channels, 1.5 M and 0.27 M parameters. Against the stop-16 size
+            // of the paper's parameters: 1.5 M and 0.27 M. Against the stop-16 size
             // (q1 [4, 4, 8, 8], q2 [2, 4, 8, 8], ~1/40 of these parameters) it tested
-            // better on every one of 4 seeds after 600 grasps (README, "Medium networks").
-            // A centred input keeps every stage of q1 awake at initialisation (README, "Dead
+            // better on every one of 4 seeds after 600 grasps (docs/experiments.md, "Medium networks").
+            // A centred input keeps every stage of q1 awake at initialisation (docs/experiments.md, "Dead
             // units in the small q1").
             q1: Q1Config { rotations: 4, flip: true, fields: vec![8, 16, 32, 64], kernel: 3, head_channels: 16 },
             q1_downsample: 2,
@@ -357,14 +357,14 @@ impl LearnerConfig {
             // (saturated sigmoids, tiny gradients, failure targets near 1).
             head_init_scale: 0.0,
             // bf16 convolutions where the CPU has them natively (AMX): the same learning at
-            // a fraction of the SGD time (README, "bf16 convolutions and two SGD steps per grasp"); elsewhere f32. A run
+            // a fraction of the SGD time (docs/experiments.md, "bf16 convolutions and two SGD steps per grasp"); elsewhere f32. A run
             // records the choice in its config.toml, so it resumes and evaluates the same way.
             precision: if Precision::cpu_has_native_bf16() { Precision::Bf16 } else { Precision::F32 },
             // Adam moves every parameter by about lr per step, so a smaller network changes its
             // function less per step at the same rate: the paper's 1e-4 suits its 7 M
             // parameters, 1e-3 suited the ~83 k of the stop-16 `fast`, 3e-4 these 1.8 M.
             // Three of the paper's agent settings differ, measured on GraspNet-1B over 4 seeds
-            // (README, "Training"): cross-entropy on the logits instead of Huber on Q (whose
+            // (docs/experiments.md, stops 10–11): cross-entropy on the logits instead of Huber on Q (whose
             // gradient vanishes once a Q value saturates: the `paper` preset's q1 read 1.0 at
             // every pixel it chose from its 22nd grasp to its 67th, where it was stopped, at
             // seed 1), L1'' drawn over the action mask instead of the whole region (the empty
@@ -386,7 +386,7 @@ impl LearnerConfig {
     /// AVX-512 machines without AMX), where `fast`'s f32 convolutions cost ~4 s per training
     /// grasp: the same structure and agent with q1 [4, 8, 16, 32], q2 [2, 4, 8, 16] and 3×3
     /// kernels in q2's first block (its 32×32 stage held most of q2's arithmetic), which fits
-    /// the 1 s per grasp budget there, at a cost in success measured in the README ("A preset
+    /// the 1 s per grasp budget there, at a cost in success measured in docs/experiments.md ("A preset
     /// for CPUs without bf16"). Adam's rate sits between `fast`'s 3e-4 (1.8 M parameters) and
     /// the stop-16 size's 1e-3 (83 k): these are 0.44 M.
     pub fn lite() -> Self {

@@ -224,7 +224,7 @@ pub struct GripperConfig {
     /// of mass pivots freely between the fingers and swings out; a real rubber pad's contact
     /// patch resists that twist. 0 turns it off. Default 3 mm since stop 16 (a uniformly
     /// pressed 1-cm square pad's lever is 3.8 mm): the learner then trains to 0.649 training
-    /// success over grasps 451–600 against 0.534 without it, 8 seeds (README, "Pad torsion").
+    /// success over grasps 451–600 against 0.534 without it, 8 seeds (docs/experiments.md, "Pad torsion").
     pub pad_torsion_radius: f32,
 }
 
