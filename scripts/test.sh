@@ -49,6 +49,11 @@ points=$(grep -c . "$run_dir/metrics.jsonl")
 test -s "$run_dir/curve.png" || { echo "train: no curve.png" >&2; exit 1; }
 "$ROOT/symgrasp" eval --run "$run_dir" --grasps 5 --json | grep -q '"success_rate"' || { echo "eval: no success_rate" >&2; exit 1; }
 "$ROOT/symgrasp" eval --run "$run_dir" --grasps 5 --ensemble --json | grep -q '"success_rate"' || { echo "eval --ensemble: no success_rate" >&2; exit 1; }
+"$ROOT/symgrasp" eval --run "$run_dir" --grasps 5 --half-angles --json | grep -q '"success_rate"' || { echo "eval --half-angles: no success_rate" >&2; exit 1; }
+if "$ROOT/symgrasp" eval --run "$run_dir" --grasps 5 --half-angles --adapt-steps 1 > /dev/null 2> "$(dirname "$run_dir")/adapt.err"; then
+  echo "eval: accepted --half-angles with --adapt-steps" >&2; exit 1
+fi
+grep -q 'adapt-steps needs' "$(dirname "$run_dir")/adapt.err" || { echo "eval --half-angles --adapt-steps: unclear error: $(cat "$(dirname "$run_dir")/adapt.err")" >&2; exit 1; }
 echo "symgrasp train (kill -9 + --resume) / eval: ok"
 # The auxiliary outcome heads and extra q2 steps, end to end: they train (a non-zero
 # auxiliary loss is logged) and the run evaluates.
@@ -60,7 +65,7 @@ grep -Eq '"aux":(0\.0*[1-9]|[1-9])' "$aux_dir/grasps.jsonl" \
 "$ROOT/symgrasp" eval --run "$aux_dir" --grasps 3 --json | grep -q '"success_rate"' || { echo "eval (aux run): no success_rate" >&2; exit 1; }
 echo "symgrasp train with the auxiliary heads and q2 steps: ok"
 # Every eval is recorded with its run; summary averages runs and pairs groups by seed.
-[ "$(grep -c . "$run_dir/evaluations.jsonl")" = 2 ] || { echo "eval: want 2 lines in evaluations.jsonl" >&2; exit 1; }
+[ "$(grep -c . "$run_dir/evaluations.jsonl")" = 3 ] || { echo "eval: want 3 lines in evaluations.jsonl" >&2; exit 1; }
 "$ROOT/symgrasp" summary "$run_dir" --json | grep -q '"5 test grasps @60 (seed 1000), ensemble true"' \
   || { echo "summary: the recorded evaluation is missing" >&2; exit 1; }
 "$ROOT/symgrasp" summary base: "$run_dir" aux: "$aux_dir" --curve "$(dirname "$run_dir")/summary.png" > "$(dirname "$run_dir")/summary.md"

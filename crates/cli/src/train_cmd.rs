@@ -177,6 +177,10 @@ pub struct EvalArgs {
     /// over the crop's mirror) or not (`--ensemble false`); default: the run's setting
     #[arg(long, num_args = 0..=1, default_missing_value = "true")]
     pub ensemble: Option<bool>,
+    /// also rate the half-step angles (2k + 1)π/16 between q2's 8 and choose among all 16
+    /// (`agent.test_half_angles`), or not (`--half-angles false`); default: the run's setting
+    #[arg(long, num_args = 0..=1, default_missing_value = "true")]
+    pub half_angles: Option<bool>,
     /// folder of *.obj meshes (default: the run's own objects)
     #[arg(long)]
     pub objects: Option<PathBuf>,
@@ -202,6 +206,13 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     if let Some(on) = args.ensemble {
         cfg.learner.agent.ensemble = Ensemble::from_switch(on);
     }
+    if let Some(on) = args.half_angles {
+        cfg.learner.agent.test_half_angles = on;
+    }
+    anyhow::ensure!(
+        !(cfg.learner.agent.test_half_angles && args.adapt_steps > 0),
+        "--adapt-steps needs q2's own 8 angles (adaptation trains on the executed one): use it with --half-angles false"
+    );
     let view = cfg.sim.view;
     let mut agent = Agent::new(&cfg.learner, view.pixels, view.action_border, device(&args.device)?)?.with_sim_rules(&cfg.sim)?;
     let (weights, p1, p2) = if args.weights == "latest" {
@@ -230,6 +241,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         tau_raise: args.tau_raise,
         rerank: args.rerank.map(|k| k.max(1)),
         ensemble: args.ensemble,
+        half_angles: args.half_angles,
         objects: args.objects.as_ref().map(|d| d.canonicalize().unwrap_or_else(|_| d.clone()).display().to_string()),
         success_rate: out.success_rate,
         mean_reward: out.mean_reward,

@@ -18,10 +18,44 @@ use equi::ConvMode;
 pub struct Choice {
     pub row: usize,
     pub col: usize,
+    /// q2's angle index (θ = angle·π/angles); with a half-step angle (`agent.test_half_angles`)
+    /// the index just below it.
     pub angle: usize,
+    /// The yaw to execute, radians: the angle index's, or the half-step angle between two.
+    pub theta: f32,
     pub q1: f32,
+    /// q2's values at the chosen pixel, one per angle index; with half-step angles, 2·angles
+    /// values at θ = jπ/(2·angles), j = 0, 1, …
     pub q2: Vec<f32>,
     pub random: bool,
+}
+
+impl Choice {
+    /// The grasp to execute.
+    pub fn action(&self) -> sim::GraspAction {
+        sim::GraspAction { row: self.row as f32, col: self.col as f32, theta: self.theta }
+    }
+}
+
+/// The heightmap turned by `phi` radians about pixel (row, col), in `Augment`'s sense (counter-
+/// clockwise in the simulator's convention, row towards col), nearest neighbour, the nearest
+/// edge pixel outside: in the turned view the grasp at yaw θ on (row, col) is the grasp at
+/// θ + phi there, and (row, col) itself stays where it is.
+pub fn turned_about(hm: &[f32], n: usize, row: usize, col: usize, phi: f32) -> Vec<f32> {
+    let (s, co) = phi.sin_cos();
+    let (pr, pc) = (row as f32, col as f32);
+    let last = n as f32 - 1.0;
+    let mut out = vec![0.0f32; n * n];
+    for r in 0..n {
+        for c in 0..n {
+            let (dr, dc) = (r as f32 - pr, c as f32 - pc);
+            // The inverse of the turn (output pixel → source pixel).
+            let sr = (co * dr + s * dc + pr).round().clamp(0.0, last) as usize;
+            let sc = (-s * dr + co * dc + pc).round().clamp(0.0, last) as usize;
+            out[r * n + c] = hm[sr * n + sc];
+        }
+    }
+    out
 }
 
 /// Loss terms of one SGD step.
@@ -436,7 +470,8 @@ impl Agent {
                 let ok: Vec<usize> = (0..angles).filter(|&k| clear[k]).collect();
                 if !ok.is_empty() || tries == 10 {
                     let angle = if ok.is_empty() { rng.random_range(0..angles) } else { ok[rng.random_range(0..ok.len())] };
-                    return Ok(Choice { row, col, angle, q1: f32::NAN, q2: vec![], random: true });
+                    let theta = sim::GraspAction::theta_of(angle, angles);
+                    return Ok(Choice { row, col, angle, theta, q1: f32::NAN, q2: vec![], random: true });
                 }
                 tries += 1;
             }
@@ -475,23 +510,60 @@ impl Agent {
             }
             vec![pick]
         };
+        // With half-step angles, each pixel's values run over θ = jπ/(2·angles): even j from
+        // the heightmap as it is, odd j from it turned by −π/(2·angles) about the pixel, where
+        // angle index k is the world's θ = (2k + 1)π/(2·angles).
+        let half = self.evaluating && self.cfg.agent.test_half_angles;
+        let per_pixel = if half { 2 * angles } else { angles };
+        let half_turn = -std::f32::consts::PI / (2 * angles) as f32;
         let q2 = tch::no_grad(|| -> Result<Vec<f32>> {
             let px: Vec<(usize, usize, usize)> = picks.iter().map(|&(r, c)| (0, r, c)).collect();
-            let v = self.selection_q2_logits(&hm, &px)?.sigmoid().view([-1]).to_kind(Kind::Float).to_device(Device::Cpu);
-            Ok(Vec::<f32>::try_from(&v).map_err(LearnError::Torch)?)
+            let v = self.selection_q2_logits(&hm, &px)?.sigmoid().to_kind(Kind::Float).to_device(Device::Cpu);
+            let v = Vec::<f32>::try_from(&v.view([-1])).map_err(LearnError::Torch)?;
+            if !half {
+                return Ok(v);
+            }
+            let mut all = Vec::with_capacity(picks.len() * per_pixel);
+            for (i, &(r, c)) in picks.iter().enumerate() {
+                let turned = turned_about(heightmap, n, r, c, half_turn);
+                let turned = self.heightmaps(&[turned.as_slice()]);
+                let t = self.selection_q2_logits(&turned, &[(0, r, c)])?.sigmoid().to_kind(Kind::Float).to_device(Device::Cpu);
+                let t = Vec::<f32>::try_from(&t.view([-1])).map_err(LearnError::Torch)?;
+                for k in 0..angles {
+                    all.push(v[i * angles + k]);
+                    all.push(t[k]);
+                }
+            }
+            Ok(all)
         });
         self.set_eval(false);
         let q2 = q2?;
         // One draw over every (pixel, angle) pair rated: with one pixel, q2's angle draw. With
         // the finger-clearance check, over the clear pairs only (all of them when none is).
-        let clear: Vec<bool> = picks.iter().flat_map(|&(r, c)| clear_at(r, c)).collect();
+        let clear: Vec<bool> = picks
+            .iter()
+            .flat_map(|&(r, c)| {
+                let own = clear_at(r, c);
+                if !half {
+                    return own;
+                }
+                let g = grid.as_ref().map(|_| Grid { rows: n, cols: n, data: turned_about(heightmap, n, r, c, half_turn) });
+                let turned = clear_angles(fingers.as_ref(), g.as_ref(), r, c, angles);
+                own.into_iter().zip(turned).flat_map(|(a, b)| [a, b]).collect()
+            })
+            .collect();
         let any_clear = clear.iter().any(|&c| c);
         let pair_logits: Vec<f64> =
             q2.iter().zip(&clear).map(|(v, &ok)| if ok || !any_clear { *v as f64 / angle_tau } else { f64::NEG_INFINITY }).collect();
         let j = draw(rng, &pair_logits);
-        let (pick, angle) = (picks[j / angles], j % angles);
-        let q2 = q2[(j / angles) * angles..(j / angles + 1) * angles].to_vec();
-        Ok(Choice { row: pick.0, col: pick.1, angle, q1: q1[pick.0 * n + pick.1], q2, random: false })
+        let (pick, step) = (picks[j / per_pixel], j % per_pixel);
+        let (angle, theta) = if half {
+            (step / 2, step as f32 * std::f32::consts::PI / per_pixel as f32)
+        } else {
+            (step, sim::GraspAction::theta_of(step, angles))
+        };
+        let q2 = q2[(j / per_pixel) * per_pixel..(j / per_pixel + 1) * per_pixel].to_vec();
+        Ok(Choice { row: pick.0, col: pick.1, angle, theta, q1: q1[pick.0 * n + pick.1], q2, random: false })
     }
 
     /// `rerank_pixels` distinct pixels drawn without replacement from the Boltzmann policy

@@ -150,6 +150,15 @@ pub struct AgentConfig {
     /// `fast` at 5 mm (docs/experiments.md, stop 27): an untrained agent's test success nearly doubles
     /// (0.41 against 0.22), level after 150 grasps, 0.03 behind after 600; off by default.
     pub finger_clearance: Option<f64>,
+    /// Test choices also rate the 8 half-step angles (2k + 1)π/16 between q2's own: q2 rates
+    /// them on the heightmap turned by −π/16 about the chosen pixel (where the grasp at
+    /// (2k + 1)π/16 is the grasp at kπ/8), and the angle is drawn from all 16. false: q2's 8
+    /// angles (the paper). Training choices never use them (q2 learns only its own 8 angles,
+    /// and a stored grasp needs one of them). Why: at 22.5° steps the best angle can miss a
+    /// box's axis by up to 11.25°, which widens what the fingers must span by up to a fifth of
+    /// its depth; half of the last-object failures are objects nearly as wide as the opening
+    /// (docs/experiments.md, stop 24). Costs one more q2 pass per choice.
+    pub test_half_angles: bool,
 }
 
 /// One step of `agent.lr_schedule`: Adam's rate for the SGD of every grasp after the first
@@ -260,6 +269,7 @@ impl Default for AgentConfig {
             aux_outcome_weight: 0.0,
             q2_extra_steps: 0,
             finger_clearance: None,
+            test_half_angles: false,
         }
     }
 }

@@ -36,6 +36,10 @@ pub struct EvalRecord {
     /// and the symmetry ensemble.
     pub rerank: Option<usize>,
     pub ensemble: Option<bool>,
+    /// Half-step angles at test (`agent.test_half_angles`), where `eval` set them (records
+    /// written before the switch existed read `None`).
+    #[serde(default)]
+    pub half_angles: Option<bool>,
     /// The object folder (canonical path), when it replaced the run's.
     pub objects: Option<String>,
     pub success_rate: f64,
@@ -59,6 +63,9 @@ impl EvalRecord {
         }
         if let Some(e) = self.ensemble {
             s += &format!(", ensemble {e}");
+        }
+        if let Some(h) = self.half_angles {
+            s += &format!(", half-angles {h}");
         }
         if let Some(o) = &self.objects {
             s += &format!(", objects {o}");

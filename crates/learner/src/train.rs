@@ -463,6 +463,10 @@ pub fn evaluate(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, seed:
 
 fn evaluate_choices(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, seed: u64, protocol: &EvalProtocol, rng: &mut StdRng) -> Result<EvalOutcome> {
     let adapt_steps = protocol.adapt_steps;
+    if adapt_steps > 0 && agent.cfg.agent.test_half_angles {
+        // Adaptation stores the failed grasp under one of q2's angles.
+        return Err(LearnError::Config("evaluation-time adaptation needs q2's own angles: agent.test_half_angles must be off with it".into()));
+    }
     let start = (adapt_steps > 0).then(|| agent.snapshot());
     let mut adapt = ReplayBuffer::new(agent.cfg.agent.buffer);
     let a = agent.cfg.agent.clone();
@@ -481,7 +485,7 @@ fn evaluate_choices(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, s
         let hm = obs.heightmap.data.clone();
         let mask = agent.mask_of(&obs.heightmap, env.view());
         let c = agent.select(&hm, &mask, streak.tau, false, rng)?;
-        let out = env.step(GraspAction::at_pixel(c.row, c.col, c.angle, angles))?;
+        let out = env.step(c.action())?;
         succ += out.report.success as usize;
         reward += out.reward as f64;
         streak.record(c.row, c.col, out.report.success);

@@ -874,3 +874,98 @@ fn finger_clearance_draws_only_clear_angles() {
         assert!(cfg.validate(128).unwrap_err().to_string().contains("finger_clearance"));
     }
 }
+
+/// `turned_about` turns a map as `Augment` does (the convention the augmentation tests tie to
+/// the simulator's grasp angles), about the pixel it is given, which stays in place.
+#[test]
+fn turned_about_matches_the_augmentation_turn() {
+    let n = 33;
+    let map = random_map(n, 11);
+    let centre = (n - 1) / 2;
+    for rot16 in 0..16u8 {
+        let phi = rot16 as f32 * std::f32::consts::PI / 8.0;
+        let ours = learner::agent::turned_about(&map, n, centre, centre, phi);
+        let aug = Augment { rot16, t_row: 0.0, t_col: 0.0, flip: false }.apply(&map, n);
+        for r in 0..n {
+            for c in 0..n {
+                let (dr, dc) = (r as f32 - centre as f32, c as f32 - centre as f32);
+                // Inside this disc every source pixel is inside the map, where Augment's
+                // zero fill and the edge repeat here cannot differ.
+                if dr * dr + dc * dc <= 14.0 * 14.0 {
+                    assert_eq!(ours[r * n + c], aug[r * n + c], "turn {rot16}·π/8 at ({r}, {c})");
+                }
+            }
+        }
+    }
+    // About another pixel: that pixel keeps its value, a quarter turn moves its row
+    // neighbour to its column neighbour (row → col is the positive sense), and the edge repeats.
+    let (pr, pc) = (9, 20);
+    let q = learner::agent::turned_about(&map, n, pr, pc, std::f32::consts::FRAC_PI_2);
+    assert_eq!(q[pr * n + pc], map[pr * n + pc]);
+    assert_eq!(q[pr * n + pc + 1], map[(pr + 1) * n + pc]);
+    assert!(q.iter().all(|v| map.contains(v)));
+}
+
+/// With `agent.test_half_angles`, test choices rate the half-step angles too and execute the
+/// one across a bar that lies between two of q2's angles; training choices keep q2's 8.
+#[test]
+fn half_step_angles_find_the_grasp_between_two_of_q2s_angles() {
+    let mut cfg = LearnerConfig::fast();
+    cfg.agent.test_half_angles = true;
+    let mut agent = seeded_agent(5, &cfg, 128, 16).unwrap();
+    let crop = agent.cfg.q2.crop;
+    let pi = std::f32::consts::PI;
+    // A smooth bar along direction φ through the point `centre` (crop or map coordinates).
+    let bar = |phi: f32, side: usize, centre: f32| -> Vec<f32> {
+        let (dr, dc) = (phi.cos(), phi.sin());
+        (0..side * side)
+            .map(|i| {
+                let (r, c) = ((i / side) as f32 - centre, (i % side) as f32 - centre);
+                let along = r * dr + c * dc;
+                let across = -r * dc + c * dr;
+                0.04 * (-(along * along) / 72.0 - (across * across) / 8.0).exp()
+            })
+            .collect()
+    };
+    // Teach q2 that across a bar along the rows (θ = π/2, index 4) is the one grasp that
+    // works, and across one at −π/8 θ = 3π/8 (index 3). Both are taught, not left to q2's C16
+    // symmetry: on a pixel grid a turn by π/8 is only approximately a symmetry of q2, and a
+    // barely trained q2 carries the first bar's answer poorly to the second.
+    let crops = Tensor::cat(
+        &[0.0, -pi / 8.0].map(|phi| Tensor::from_slice(&bar(phi, crop, crop as f32 / 2.0)).view([1, 1, crop as i64, crop as i64])),
+        0,
+    );
+    let target = Tensor::from_slice(&[0.0f32, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0]).view([2, 8]);
+    for _ in 0..80 {
+        agent.opt2.zero_grad();
+        let loss = (agent.q2_values(&crops).unwrap() - &target).square().sum(Kind::Float);
+        loss.backward();
+        agent.opt2.step();
+    }
+    let (n, p) = (128usize, 64usize);
+    // Only the bar's centre pixel may be chosen, so the check is q2's angle alone.
+    let mut mask = Grid { rows: n, cols: n, data: vec![false; n * n] };
+    mask[(p, p)] = true;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(1);
+    // Across a bar at φ is θ = φ + π/2: at φ = ±π/16 that is 9π/16 or 7π/16, half-step
+    // angles 9 and 7, each read in the view turned by −π/16 where the bar lies as taught (at
+    // 0 and at −π/8). A turn of the wrong sense would show the bar at −π/16 as taught at 0
+    // and rate half-step 9 there.
+    for (phi, want) in [(pi / 16.0, 9usize), (-pi / 16.0, 7)] {
+        let hm = bar(phi, n, p as f32);
+        agent.set_evaluating(true);
+        let c = agent.select(&hm, &mask, 1e-4, false, &mut rng).unwrap();
+        assert_eq!((c.row, c.col), (p, p));
+        assert_eq!(c.q2.len(), 16, "test choices rate 16 angles");
+        let best = (0..16).max_by(|&a, &b| c.q2[a].total_cmp(&c.q2[b])).unwrap();
+        assert_eq!(best, want, "bar at {phi}: q2 over the 16 angles {:?}", c.q2);
+        assert!((c.theta - want as f32 * pi / 16.0).abs() < 1e-6, "executed θ {} for half-step {want}", c.theta);
+        assert_eq!(c.angle, want / 2);
+        assert_eq!(c.action().theta, c.theta);
+        // Training choices: q2's 8 angles, θ one of them.
+        agent.set_evaluating(false);
+        let t = agent.select(&hm, &mask, 1e-4, false, &mut rng).unwrap();
+        assert_eq!(t.q2.len(), 8);
+        assert_eq!(t.theta, sim::GraspAction::theta_of(t.angle, 8));
+    }
+}

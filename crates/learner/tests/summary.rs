@@ -52,6 +52,7 @@ fn record(success: f64, ensemble: Option<bool>) -> EvalRecord {
         tau_raise: 0.0,
         rerank: None,
         ensemble,
+        half_angles: None,
         objects: None,
         success_rate: success,
         mean_reward: success,
