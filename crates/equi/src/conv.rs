@@ -53,8 +53,8 @@ impl ConvSpec {
 /// layers (ReLU, pooling, residual sums) is bf16 too; an `F32` layer takes any input back to
 /// f32, so a network whose output layer is `F32` returns f32. On CPUs with AMX (Sapphire
 /// Rapids and later) oneDNN runs bf16 convolutions several times faster than f32 (2–8× on
-/// this project's layer shapes), at ~3 significant digits; the symmetry then holds to bf16
-/// rounding, not to f32's.
+/// this project's layer shapes), with AVX-512 BF16 (AMD Zen 4) about twice as fast, at ~3
+/// significant digits; the symmetry then holds to bf16 rounding, not to f32's.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Precision {
@@ -64,14 +64,18 @@ pub enum Precision {
 }
 
 impl Precision {
-    /// Whether this machine's CPU has AMX-BF16 tiles (the `amx_bf16` flag of /proc/cpuinfo),
-    /// where the bf16 speed-up was measured; elsewhere bf16 may be emulated, slower than f32.
-    /// Read once per process: the `fast` preset asks every time it is built.
+    /// Whether this machine's CPU computes bf16 natively: AMX-BF16 tiles (`amx_bf16` in
+    /// /proc/cpuinfo) or AVX-512 BF16 dot products (`avx512_bf16`, e.g. AMD Zen 4), where
+    /// the bf16 speed-up was measured (about 2× per training grasp with AVX-512 BF16,
+    /// docs/experiments.md stop 35); elsewhere (AVX2) bf16 is emulated, several times slower
+    /// than f32. Read once per process: the `fast` preset asks every time it is built.
     pub fn cpu_has_native_bf16() -> bool {
-        static AMX: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        *AMX.get_or_init(|| {
+        static NATIVE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *NATIVE.get_or_init(|| {
             std::fs::read_to_string("/proc/cpuinfo")
-                .map(|s| s.lines().any(|l| l.starts_with("flags") && l.split_whitespace().any(|f| f == "amx_bf16")))
+                .map(|s| {
+                    s.lines().any(|l| l.starts_with("flags") && l.split_whitespace().any(|f| f == "amx_bf16" || f == "avx512_bf16"))
+                })
                 .unwrap_or(false)
         })
     }

@@ -366,8 +366,9 @@ impl LearnerConfig {
             // small random heads the untrained q2 read anywhere from 0.15 to 0.97 on real crops
             // (saturated sigmoids, tiny gradients, failure targets near 1).
             head_init_scale: 0.0,
-            // bf16 convolutions where the CPU has them natively (AMX): the same learning at
-            // a fraction of the SGD time (docs/experiments.md, "bf16 convolutions and two SGD steps per grasp"); elsewhere f32. A run
+            // bf16 convolutions where the CPU has them natively (AMX, or AVX-512 BF16 since
+            // stop 35): the same learning at a fraction of the SGD time (docs/experiments.md,
+            // "bf16 convolutions and two SGD steps per grasp" and stop 35); elsewhere f32. A run
             // records the choice in its config.toml, so it resumes and evaluates the same way.
             precision: if Precision::cpu_has_native_bf16() { Precision::Bf16 } else { Precision::F32 },
             // Adam moves every parameter by about lr per step, so a smaller network changes its
@@ -392,9 +393,9 @@ impl LearnerConfig {
         }
     }
 
-    /// `fast` at a quarter of the paper's fields, for CPUs without native bf16 (AVX2 and
-    /// AVX-512 machines without AMX), where `fast`'s f32 convolutions cost ~4 s per training
-    /// grasp: the same structure and agent with q1 [4, 8, 16, 32], q2 [2, 4, 8, 16] and 3×3
+    /// `fast` at a quarter of the paper's fields, for CPUs without native bf16 (AVX2, and
+    /// AVX-512 without BF16), where `fast`'s f32 convolutions cost ~4 s per training grasp
+    /// (1.6–1.8 s in bf16 on a Zen 4 with AVX-512 BF16, stop 35): the same structure and agent with q1 [4, 8, 16, 32], q2 [2, 4, 8, 16] and 3×3
     /// kernels in q2's first block (its 32×32 stage held most of q2's arithmetic), which fits
     /// the 1 s per grasp budget there, at a cost in success measured in docs/experiments.md ("A preset
     /// for CPUs without bf16"). Adam's rate sits between `fast`'s 3e-4 (1.8 M parameters) and
