@@ -157,7 +157,8 @@ pub struct AgentConfig {
     /// and a stored grasp needs one of them). Why: at 22.5° steps the best angle can miss a
     /// box's axis by up to 11.25°, which widens what the fingers must span by up to a fifth of
     /// its depth; half of the last-object failures are objects nearly as wide as the opening
-    /// (docs/experiments.md, stop 24). Costs one more q2 pass per choice.
+    /// (docs/experiments.md, stop 24). Costs one more q2 pass per choice. Measured on `lite`
+    /// (stop 35): +0.018 ± 0.015 over 1000 test grasps, 4 seeds, within the spread; off.
     pub test_half_angles: bool,
 }
 
