@@ -7,6 +7,7 @@ use sim::Grid;
 use tch::{Device, Kind, Reduction, Tensor};
 
 use crate::adam::Adam;
+use crate::augment::turned_about;
 use crate::config::{BoltzmannRegion, Ensemble, FailureTarget, LearnerConfig, LossKind, Q2Input};
 use crate::error::{LearnError, Result};
 use crate::networks::{copy_vars, paste_vars, EquiNet, Q1Net, Q2Net};
@@ -35,27 +36,6 @@ impl Choice {
     pub fn action(&self) -> sim::GraspAction {
         sim::GraspAction { row: self.row as f32, col: self.col as f32, theta: self.theta }
     }
-}
-
-/// The heightmap turned by `phi` radians about pixel (row, col), in `Augment`'s sense (counter-
-/// clockwise in the simulator's convention, row towards col), nearest neighbour, the nearest
-/// edge pixel outside: in the turned view the grasp at yaw θ on (row, col) is the grasp at
-/// θ + phi there, and (row, col) itself stays where it is.
-pub fn turned_about(hm: &[f32], n: usize, row: usize, col: usize, phi: f32) -> Vec<f32> {
-    let (s, co) = phi.sin_cos();
-    let (pr, pc) = (row as f32, col as f32);
-    let last = n as f32 - 1.0;
-    let mut out = vec![0.0f32; n * n];
-    for r in 0..n {
-        for c in 0..n {
-            let (dr, dc) = (r as f32 - pr, c as f32 - pc);
-            // The inverse of the turn (output pixel → source pixel).
-            let sr = (co * dr + s * dc + pr).round().clamp(0.0, last) as usize;
-            let sc = (-s * dr + co * dc + pc).round().clamp(0.0, last) as usize;
-            out[r * n + c] = hm[sr * n + sc];
-        }
-    }
-    out
 }
 
 /// Loss terms of one SGD step.
@@ -515,26 +495,23 @@ impl Agent {
         // angle index k is the world's θ = (2k + 1)π/(2·angles).
         let half = self.evaluating && self.cfg.agent.test_half_angles;
         let per_pixel = if half { 2 * angles } else { angles };
+        // One turned map per pick, for q2 and for the finger-clearance check alike.
         let half_turn = -std::f32::consts::PI / (2 * angles) as f32;
+        let turned: Vec<Vec<f32>> = if half { picks.iter().map(|&(r, c)| turned_about(heightmap, n, r, c, half_turn)).collect() } else { Vec::new() };
         let q2 = tch::no_grad(|| -> Result<Vec<f32>> {
-            let px: Vec<(usize, usize, usize)> = picks.iter().map(|&(r, c)| (0, r, c)).collect();
-            let v = self.selection_q2_logits(&hm, &px)?.sigmoid().to_kind(Kind::Float).to_device(Device::Cpu);
-            let v = Vec::<f32>::try_from(&v.view([-1])).map_err(LearnError::Torch)?;
+            let rate = |maps: &Tensor, turned: bool| -> Result<Vec<f32>> {
+                // Pixel i of the picks on map 0, or on turned map i.
+                let px: Vec<(usize, usize, usize)> = picks.iter().enumerate().map(|(i, &(r, c))| (if turned { i } else { 0 }, r, c)).collect();
+                let v = self.selection_q2_logits(maps, &px)?.sigmoid().view([-1]).to_kind(Kind::Float).to_device(Device::Cpu);
+                Ok(Vec::<f32>::try_from(&v).map_err(LearnError::Torch)?)
+            };
+            let v = rate(&hm, false)?;
             if !half {
                 return Ok(v);
             }
-            let mut all = Vec::with_capacity(picks.len() * per_pixel);
-            for (i, &(r, c)) in picks.iter().enumerate() {
-                let turned = turned_about(heightmap, n, r, c, half_turn);
-                let turned = self.heightmaps(&[turned.as_slice()]);
-                let t = self.selection_q2_logits(&turned, &[(0, r, c)])?.sigmoid().to_kind(Kind::Float).to_device(Device::Cpu);
-                let t = Vec::<f32>::try_from(&t.view([-1])).map_err(LearnError::Torch)?;
-                for k in 0..angles {
-                    all.push(v[i * angles + k]);
-                    all.push(t[k]);
-                }
-            }
-            Ok(all)
+            let t = rate(&self.heightmaps(&turned.iter().map(|m| m.as_slice()).collect::<Vec<_>>()), true)?;
+            // Interleaved per pixel: θ = jπ/(2·angles), j even from the map, odd from its turn.
+            Ok(v.iter().zip(&t).flat_map(|(&a, &b)| [a, b]).collect())
         });
         self.set_eval(false);
         let q2 = q2?;
@@ -542,14 +519,15 @@ impl Agent {
         // the finger-clearance check, over the clear pairs only (all of them when none is).
         let clear: Vec<bool> = picks
             .iter()
-            .flat_map(|&(r, c)| {
+            .enumerate()
+            .flat_map(|(i, &(r, c))| {
                 let own = clear_at(r, c);
                 if !half {
                     return own;
                 }
-                let g = grid.as_ref().map(|_| Grid { rows: n, cols: n, data: turned_about(heightmap, n, r, c, half_turn) });
-                let turned = clear_angles(fingers.as_ref(), g.as_ref(), r, c, angles);
-                own.into_iter().zip(turned).flat_map(|(a, b)| [a, b]).collect()
+                let g = grid.as_ref().map(|_| Grid { rows: n, cols: n, data: turned[i].clone() });
+                let other = clear_angles(fingers.as_ref(), g.as_ref(), r, c, angles);
+                own.into_iter().zip(other).flat_map(|(a, b)| [a, b]).collect()
             })
             .collect();
         let any_clear = clear.iter().any(|&c| c);

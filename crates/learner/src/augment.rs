@@ -48,7 +48,7 @@ impl Augment {
         let r = if self.flip { n as f32 - 1.0 - row } else { row };
         let (dr, dc) = (r - self.t_row - c, col - self.t_col - c);
         let (s, co) = self.angle().sin_cos();
-        (co * dr + s * dc + c, -s * dr + co * dc + c)
+        unturn(s, co, dr, dc, c, c)
     }
 
     /// The angle index (of `angles` over [0, π)) of a transformed grasp.
@@ -106,4 +106,29 @@ pub fn sample_augment<R: Rng>(rng: &mut R, n: usize, border: usize, row: usize, 
         }
     }
     Augment::IDENTITY
+}
+
+/// The source point of a turn by the angle of sine `s` and cosine `co` about (cr, cc), for an
+/// output point (dr, dc) away from it: the inverse of the turn (output pixel → source pixel),
+/// shared by `Augment` and `turned_about` so that both turn the same way, bit for bit.
+fn unturn(s: f32, co: f32, dr: f32, dc: f32, cr: f32, cc: f32) -> (f32, f32) {
+    (co * dr + s * dc + cr, -s * dr + co * dc + cc)
+}
+
+/// The heightmap turned by `phi` radians about pixel (row, col), in `Augment`'s sense (counter-
+/// clockwise in the simulator's convention, row towards col), nearest neighbour, the nearest
+/// edge pixel outside: in the turned view the grasp at yaw θ on (row, col) is the grasp at
+/// θ + phi there, and (row, col) itself stays where it is.
+pub fn turned_about(hm: &[f32], n: usize, row: usize, col: usize, phi: f32) -> Vec<f32> {
+    let (s, co) = phi.sin_cos();
+    let (pr, pc) = (row as f32, col as f32);
+    let last = n as f32 - 1.0;
+    let mut out = vec![0.0f32; n * n];
+    for r in 0..n {
+        for c in 0..n {
+            let (sr, sc) = unturn(s, co, r as f32 - pr, c as f32 - pc, pr, pc);
+            out[r * n + c] = hm[sr.round().clamp(0.0, last) as usize * n + sc.round().clamp(0.0, last) as usize];
+        }
+    }
+    out
 }

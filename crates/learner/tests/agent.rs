@@ -48,6 +48,21 @@ fn random_map(side: usize, seed: u64) -> Vec<f32> {
         .collect()
 }
 
+/// A smooth elongated bump along direction φ through the point (centre, centre) of a
+/// `side`×`side` map (Gaussian, σ 6 px along, 2 px across): smooth, so that its turns are well
+/// represented on the pixel grid.
+fn bar(phi: f32, side: usize, centre: f32) -> Vec<f32> {
+    let (dr, dc) = (phi.cos(), phi.sin());
+    (0..side * side)
+        .map(|i| {
+            let (r, c) = ((i / side) as f32 - centre, (i % side) as f32 - centre);
+            let along = r * dr + c * dc;
+            let across = -r * dc + c * dr;
+            0.04 * (-(along * along) / 72.0 - (across * across) / 8.0).exp()
+        })
+        .collect()
+}
+
 fn huber(a: f64, b: f64) -> f64 {
     let d = (a - b).abs();
     if d < 1.0 { 0.5 * d * d } else { d - 0.5 }
@@ -481,21 +496,7 @@ fn sgd_fits_a_fixed_batch() {
 fn q2_angle_shift_follows_the_grasp_angle_convention() {
     let mut agent = seeded_agent(5, &LearnerConfig::fast(), 128, 16).unwrap();
     let crop = agent.cfg.q2.crop;
-    // A smooth elongated bump along direction φ (Gaussian, σ 6 px along, 2 px across): smooth,
-    // so that its 45° turn is well represented on the pixel grid.
-    let bar = |phi: f32| -> Tensor {
-        let (dr, dc) = (phi.cos(), phi.sin());
-        let centre = crop as f32 / 2.0 - 0.5;
-        let v: Vec<f32> = (0..crop * crop)
-            .map(|i| {
-                let (r, c) = ((i / crop) as f32 - centre, (i % crop) as f32 - centre);
-                let along = r * dr + c * dc;
-                let across = -r * dc + c * dr;
-                0.04 * (-(along * along) / 72.0 - (across * across) / 8.0).exp()
-            })
-            .collect();
-        Tensor::from_slice(&v).view([1, 1, crop as i64, crop as i64])
-    };
+    let crop_bar = |phi: f32| -> Tensor { Tensor::from_slice(&bar(phi, crop, crop as f32 / 2.0 - 0.5)).view([1, 1, crop as i64, crop as i64]) };
     // Teach q2 on the bar along the rows (φ = 0) that only θ = π/2 (index 4, closing across
     // it) works. Equivariance must carry this to the turned bars: across a bar at φ = +45° is
     // θ = 135° (index 6), across one at φ = −45° is θ = 45° (index 2). A mirrored angle
@@ -503,14 +504,14 @@ fn q2_angle_shift_follows_the_grasp_angle_convention() {
     let target = Tensor::from_slice(&[0.0f32, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]).view([1, 8]);
     for _ in 0..60 {
         agent.opt2.zero_grad();
-        let loss = (agent.q2_values(&bar(0.0)).unwrap() - &target).square().sum(Kind::Float);
+        let loss = (agent.q2_values(&crop_bar(0.0)).unwrap() - &target).square().sum(Kind::Float);
         loss.backward();
         agent.opt2.step();
     }
     let argmax = |v: &[f64]| (0..v.len()).max_by(|&a, &b| v[a].total_cmp(&v[b])).unwrap();
-    let v0 = values(&agent.q2_values(&bar(0.0)).unwrap());
-    let plus = values(&agent.q2_values(&bar(std::f32::consts::FRAC_PI_4)).unwrap());
-    let minus = values(&agent.q2_values(&bar(-std::f32::consts::FRAC_PI_4)).unwrap());
+    let v0 = values(&agent.q2_values(&crop_bar(0.0)).unwrap());
+    let plus = values(&agent.q2_values(&crop_bar(std::f32::consts::FRAC_PI_4)).unwrap());
+    let minus = values(&agent.q2_values(&crop_bar(-std::f32::consts::FRAC_PI_4)).unwrap());
     assert_eq!(argmax(&v0), 4, "q2 did not learn the taught bar: {v0:?}");
     assert_eq!(argmax(&plus), 6, "bar at +45°: {plus:?}");
     assert_eq!(argmax(&minus), 2, "bar at −45°: {minus:?}");
@@ -884,7 +885,7 @@ fn turned_about_matches_the_augmentation_turn() {
     let centre = (n - 1) / 2;
     for rot16 in 0..16u8 {
         let phi = rot16 as f32 * std::f32::consts::PI / 8.0;
-        let ours = learner::agent::turned_about(&map, n, centre, centre, phi);
+        let ours = learner::augment::turned_about(&map, n, centre, centre, phi);
         let aug = Augment { rot16, t_row: 0.0, t_col: 0.0, flip: false }.apply(&map, n);
         for r in 0..n {
             for c in 0..n {
@@ -900,7 +901,7 @@ fn turned_about_matches_the_augmentation_turn() {
     // About another pixel: that pixel keeps its value, a quarter turn moves its row
     // neighbour to its column neighbour (row → col is the positive sense), and the edge repeats.
     let (pr, pc) = (9, 20);
-    let q = learner::agent::turned_about(&map, n, pr, pc, std::f32::consts::FRAC_PI_2);
+    let q = learner::augment::turned_about(&map, n, pr, pc, std::f32::consts::FRAC_PI_2);
     assert_eq!(q[pr * n + pc], map[pr * n + pc]);
     assert_eq!(q[pr * n + pc + 1], map[(pr + 1) * n + pc]);
     assert!(q.iter().all(|v| map.contains(v)));
@@ -915,18 +916,6 @@ fn half_step_angles_find_the_grasp_between_two_of_q2s_angles() {
     let mut agent = seeded_agent(5, &cfg, 128, 16).unwrap();
     let crop = agent.cfg.q2.crop;
     let pi = std::f32::consts::PI;
-    // A smooth bar along direction φ through the point `centre` (crop or map coordinates).
-    let bar = |phi: f32, side: usize, centre: f32| -> Vec<f32> {
-        let (dr, dc) = (phi.cos(), phi.sin());
-        (0..side * side)
-            .map(|i| {
-                let (r, c) = ((i / side) as f32 - centre, (i % side) as f32 - centre);
-                let along = r * dr + c * dc;
-                let across = -r * dc + c * dr;
-                0.04 * (-(along * along) / 72.0 - (across * across) / 8.0).exp()
-            })
-            .collect()
-    };
     // Teach q2 that across a bar along the rows (θ = π/2, index 4) is the one grasp that
     // works, and across one at −π/8 θ = 3π/8 (index 3). Both are taught, not left to q2's C16
     // symmetry: on a pixel grid a turn by π/8 is only approximately a symmetry of q2, and a
