@@ -27,6 +27,15 @@ done
 oracle_out="$("$ROOT/symgrasp" sim oracle --episodes 1 --candidates 8 --seed 1 --json)"
 grep -q '"preview_mismatches":0[,}]' <<<"$oracle_out" && grep -q '"success_rate"' <<<"$oracle_out" \
   || { echo "symgrasp sim oracle: $oracle_out" >&2; exit 1; }
+# The jittered oracle reports what its previews expected and the jitter it used; a negative
+# jitter is refused by name.
+jitter_out="$("$ROOT/symgrasp" sim oracle --episodes 1 --candidates 4 --seed 1 --jitter-px 0.5 --jitter-deg 2 --judge 2 --json)"
+grep -q '"judged_rate"' <<<"$jitter_out" && grep -q '"jitter":{"deg":2.0,"px":0.5}' <<<"$jitter_out" \
+  || { echo "symgrasp sim oracle --jitter-px: $jitter_out" >&2; exit 1; }
+if bad="$("$ROOT/symgrasp" sim oracle --episodes 1 --jitter-px=-1 2>&1)"; then
+  echo "symgrasp sim oracle accepted --jitter-px -1" >&2; exit 1
+fi
+grep -q -- '--jitter-px must be' <<<"$bad" || { echo "symgrasp sim oracle --jitter-px -1: $bad" >&2; exit 1; }
 echo "symgrasp sim heuristic / render / oracle: ok"
 # Kill a training run with SIGKILL after its first checkpoint, resume it, and check that it
 # finishes with every grasp and evaluation point logged exactly once.

@@ -62,6 +62,17 @@ pub struct OracleArgs {
     /// yaws of the random candidates (iπ/angles; the learner's q2 has 8)
     #[arg(long, default_value_t = 8)]
     pub angles: usize,
+    /// previews and the executed grasp land up to ±this many pixels off the candidate along
+    /// each axis (uniform; 0.5 is the pixel the learner sees)
+    #[arg(long, default_value_t = 0.0)]
+    pub jitter_px: f32,
+    /// … and turned by up to ±this many degrees (uniform)
+    #[arg(long, default_value_t = 0.0)]
+    pub jitter_deg: f32,
+    /// previews per candidate, each at its own jitter; the first candidate that lifts
+    /// something in all of them, else the best, is executed
+    #[arg(long, default_value_t = 1)]
+    pub judge: usize,
     #[arg(long)]
     pub json: bool,
 }
@@ -166,22 +177,32 @@ pub fn oracle(args: &OracleArgs) -> Result<()> {
     anyhow::ensure!(args.episodes >= 1, "--episodes must be at least 1");
     anyhow::ensure!(args.candidates >= 1, "--candidates must be at least 1");
     anyhow::ensure!(args.angles >= 1, "--angles must be at least 1");
+    anyhow::ensure!(args.judge >= 1, "--judge must be at least 1");
+    for (name, v) in [("--jitter-px", args.jitter_px), ("--jitter-deg", args.jitter_deg)] {
+        anyhow::ensure!(v.is_finite() && v >= 0.0, "{name} must be a finite number ≥ 0, got {v}");
+    }
+    anyhow::ensure!(args.jitter_px <= 4.0, "--jitter-px {} is more than 4 pixels: that is another grasp, not the same one", args.jitter_px);
     let mut env = make_env(&args.scene)?;
-    let oracle = Oracle { candidates: args.candidates, angles: args.angles, ..Oracle::default() };
+    let jitter = sim::Jitter { px: args.jitter_px, deg: args.jitter_deg };
+    let oracle = Oracle { candidates: args.candidates, angles: args.angles, jitter, judge: args.judge, ..Oracle::default() };
     let t0 = std::time::Instant::now();
     let run = oracle.run(&mut env, args.episodes, args.scene.seed)?;
     let wall_s = t0.elapsed().as_secs_f64();
     if args.json {
         let mut j = serde_json::to_value(&run)?;
         j["success_rate"] = serde_json::json!(run.success_rate());
+        j["judged_rate"] = serde_json::json!(run.judged_rate());
+        j["jitter"] = serde_json::to_value(jitter)?;
+        j["judge"] = serde_json::json!(args.judge);
         j["wall_s"] = serde_json::json!(wall_s);
         println!("{j}");
     } else {
         println!(
-            "{} episodes, {} attempts: success {:.1} %, {} trays emptied, {:.1} previews per attempt, {} preview mismatches, {:.0} s",
+            "{} episodes, {} attempts: success {:.1} % (previews expected {:.1} %), {} trays emptied, {:.1} previews per attempt, {} preview mismatches, {:.0} s",
             run.episodes,
             run.attempts,
             100.0 * run.success_rate(),
+            100.0 * run.judged_rate(),
             run.trays_emptied,
             run.previews as f64 / run.attempts.max(1) as f64,
             run.preview_mismatches,

@@ -26,4 +26,4 @@ pub use env::{BinPickingEnv, DoneReason, GraspAction, GraspEnv, Observation, Res
 pub use error::{Result, SimError};
 pub use grid::{Grid, View};
 pub use heuristic::Heuristic;
-pub use oracle::Oracle;
+pub use oracle::{Jitter, Oracle};

@@ -111,3 +111,41 @@ fn oracle_empties_procedural_trays_with_exact_previews() {
     let by_left: usize = run.by_objects_left.iter().map(|s| s.attempts).sum();
     assert_eq!(by_left, run.attempts);
 }
+
+/// Judging each candidate by two exact previews changes nothing but the preview count: a
+/// preview leaves the scene as it was, and without jitter the second one says what the first
+/// did, so the same candidates are executed with the same outcomes.
+#[test]
+fn oracle_judging_twice_without_jitter_changes_only_the_preview_count() {
+    let mut env = BinPickingEnv::new(SimConfig::default()).unwrap();
+    let once = sim::Oracle { candidates: 8, ..sim::Oracle::default() }.run(&mut env, 1, 5).unwrap();
+    let twice = sim::Oracle { candidates: 8, judge: 2, ..sim::Oracle::default() }.run(&mut env, 1, 5).unwrap();
+    assert_eq!((once.attempts, once.successes), (twice.attempts, twice.successes));
+    assert_eq!(twice.previews, 2 * once.previews);
+    assert_eq!(twice.preview_mismatches, 0);
+    assert!((twice.judged_successes - once.judged_successes).abs() < 1e-9);
+}
+
+/// A jitter moves a grasp within its bounds, keeps it on the image, and is the identity (with
+/// no draw from the generator) when it is zero.
+#[test]
+fn jitter_stays_within_its_bounds_and_on_the_image() {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+    let a = sim::GraspAction { row: 0.2, col: 60.0, theta: 1.0 };
+    let j = sim::Jitter { px: 0.5, deg: 2.0 };
+    let (mut moved_row, mut moved_theta) = (false, false);
+    for _ in 0..200 {
+        let b = j.apply(a, 128, &mut rng);
+        assert!(b.row >= 0.0 && b.row <= 0.7 + 1e-6, "row {}", b.row);
+        assert!((b.col - a.col).abs() <= 0.5 + 1e-6, "col {}", b.col);
+        assert!((b.theta - a.theta).abs() <= 2f32.to_radians() + 1e-6, "theta {}", b.theta);
+        moved_row |= (b.row - a.row).abs() > 0.1;
+        moved_theta |= (b.theta - a.theta).abs() > 1f32.to_radians();
+    }
+    assert!(moved_row && moved_theta, "the draws should spread over the bounds");
+    let mut r1 = rand::rngs::StdRng::seed_from_u64(9);
+    let mut r2 = r1.clone();
+    assert_eq!(sim::Jitter::default().apply(a, 128, &mut r1), a);
+    assert_eq!(r1.random::<u64>(), r2.random::<u64>(), "no jitter draws nothing");
+}
