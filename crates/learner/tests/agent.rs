@@ -876,6 +876,55 @@ fn finger_clearance_draws_only_clear_angles() {
     }
 }
 
+/// With half-step angles at test, the finger-clearance check holds for the half steps too, on
+/// the view turned by −π/16 that q2 rates them in: on the block of the test above, test
+/// choices drawn hot enough to reach every clear angle draw exactly the clear half steps
+/// (half step 2k + 1 is angle k of the turned view), never the ones closing along the block
+/// (7, 8 and 9, within 12° of it) and always the ones beside the clear θ = 0; without the
+/// check the steps along the block come up.
+#[test]
+fn finger_clearance_holds_for_half_step_angles() {
+    let side = 64;
+    let mut sim_cfg = SimConfig::default();
+    sim_cfg.view.pixels = side;
+    sim_cfg.view.size = 0.2;
+    sim_cfg.tray.floor_size = 0.2;
+    let map: Vec<f32> = (0..side * side)
+        .map(|i| if (29..35).contains(&(i / side)) && (13..51).contains(&(i % side)) { 0.04 } else { 0.0 })
+        .collect();
+    let mut mask = Grid::filled(side, side, false);
+    mask[(32, 32)] = true;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(4);
+    let pi = std::f32::consts::PI;
+    let mut steps = |clearance: Option<f64>| {
+        let mut agent = tiny(side, 8, 0);
+        agent.cfg.agent.finger_clearance = clearance;
+        agent.cfg.agent.test_half_angles = true;
+        let mut agent = agent.with_sim_rules(&sim_cfg).unwrap();
+        let as_is = agent.clear_angles(&Grid { rows: side, cols: side, data: map.clone() }, 32, 32);
+        let turned = learner::augment::turned_about(&map, side, 32, 32, -pi / 16.0);
+        let turned = agent.clear_angles(&Grid { rows: side, cols: side, data: turned }, 32, 32);
+        let clear: std::collections::BTreeSet<usize> = (0..16).filter(|&s| if s % 2 == 0 { as_is[s / 2] } else { turned[s / 2] }).collect();
+        agent.set_evaluating(true);
+        let mut seen = std::collections::BTreeSet::new();
+        for _ in 0..160 {
+            let ch = agent.select_tempered(&map, &mask, 0.01, 1e3, false, &mut rng).unwrap();
+            assert_eq!(ch.q2.len(), 16);
+            let step = (ch.theta / (pi / 16.0)).round() as usize;
+            assert!((ch.theta - step as f32 * pi / 16.0).abs() < 1e-5, "θ {} is not a half step", ch.theta);
+            seen.insert(step);
+        }
+        (clear, seen)
+    };
+    let (clear, with) = steps(Some(0.005));
+    assert_eq!(with, clear, "drawn with the check against the clear half steps");
+    assert!([7, 8, 9].iter().all(|s| !with.contains(s)), "with the check, drew {with:?}");
+    assert!([1, 15].iter().all(|s| with.contains(s)), "the half steps beside θ = 0 are clear: drew {with:?}");
+    let (all, without) = steps(None);
+    assert_eq!(all.len(), 16);
+    assert!([7, 9].iter().any(|s| without.contains(s)), "without the check only {without:?}");
+}
+
 /// `turned_about` turns a map as `Augment` does (the convention the augmentation tests tie to
 /// the simulator's grasp angles), about the pixel it is given, which stays in place.
 #[test]
