@@ -210,7 +210,7 @@ pub fn oracle(args: &OracleArgs) -> Result<()> {
         );
         for s in &run.by_objects_left {
             println!(
-                "  {:2} left: {:3} / {:3} = {:.3}  (none of {} candidates lifted anything: {})",
+                "  {:2} left: {:3} / {:3} = {:.3}  (no preview of up to {} candidates lifted anything: {})",
                 s.objects_left,
                 s.successes,
                 s.attempts,

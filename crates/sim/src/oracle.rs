@@ -76,7 +76,7 @@ pub struct LeftStats {
     pub objects_left: usize,
     pub attempts: usize,
     pub successes: usize,
-    /// Attempts at which no candidate lifted anything (the last one was executed).
+    /// Attempts at which no preview of any candidate lifted anything (the last candidate was executed).
     pub none_found: usize,
     /// Previews made (candidates × `judge`).
     pub previews: usize,
