@@ -5,6 +5,10 @@
 //! and uniform random mask pixels at random angles. Then it executes the policy's grasp. One JSON line per grasp; a summary on
 //! stderr: for the failures, how often another angle at the same pixel would have lifted
 //! something (q2's ranking), another of q1's top pixels (q1's ranking), or any random draw.
+//! With HEADROOM_JITTER=J it also previews the chosen grasp at J fresh draws of ±0.5 px and
+//! ±2° (`sim::Jitter`, as `symgrasp sim oracle --jitter-px 0.5 --jitter-deg 2`): the chosen
+//! grasp's success rate at the heightmap's resolution, which tells failures that were bad luck
+//! on a good grasp from failures on a grasp that rarely works.
 //!
 //! cargo run --release --example headroom -- Q1 Q2 GRASPS SEED TOP RANDOM [OBJECTS_DIR|-] [LEARNER_TOML|-]
 mod common;
@@ -27,6 +31,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let (mut fails, mut angle_fix, mut pixel_fix, mut any_fix, mut successes) = (0, 0, 0, 0, 0);
     // Within-pixel ranking: q2 of a lifting angle above q2 of a failing one.
     let (mut q2_scores, mut q2_labels) = (Vec::new(), Vec::new());
+    let jitter_draws: usize = std::env::var("HEADROOM_JITTER").ok().map(|v| v.parse()).transpose()?.unwrap_or(0);
+    let jitter = sim::Jitter { px: 0.5, deg: 2.0 };
+    // Per outcome (failure, success): the chosen grasps' jittered success rates.
+    let mut robust: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
     for _ in 0..n {
         let common::TestChoice { obs, mask, left, choice: c } = common::next_test_choice(&mut env, &mut agent, &mut rng, &mut ep)?;
         let under = *obs.ids.get(c.row, c.col);
@@ -39,6 +47,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             q2_labels.push(ok);
         }
         let ok = at_pixel[c.angle];
+        let mut hits = 0;
+        for _ in 0..jitter_draws {
+            hits += env.preview(jitter.apply(chosen, side, &mut rng))?.success as usize;
+        }
+        let rate = (jitter_draws > 0).then(|| hits as f64 / jitter_draws as f64);
+        if let Some(p) = rate {
+            robust[ok as usize].push(p);
+        }
         let (mut other_pixels, mut random_hits) = (Vec::new(), 0);
         if !ok {
             // q1's next best pixels on the mask, spread apart, each at q2's best angle; then random draws.
@@ -87,12 +103,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         println!(
             "{}",
             serde_json::json!({"episode": ep, "left": left, "success": ok, "target": target, "row": c.row, "col": c.col, "angle": c.angle, "q2": c.q2, "at_pixel": at_pixel,
-                "other_pixels": other_pixels, "random_hits": random_hits, "blocked": outcome.report.blocked, "empty": outcome.report.closed_empty})
+                "other_pixels": other_pixels, "random_hits": random_hits, "blocked": outcome.report.blocked, "empty": outcome.report.closed_empty, "jittered_rate": rate})
         );
     }
     eprintln!(
         "{successes} / {n} successes; of {fails} failures: another angle at the pixel lifts {angle_fix}, one of q1's next {top} pixels at q2's best angle {pixel_fix}, any of those or {random} random draws {any_fix}; q2's within-pixel AUC {:.3}",
         common::auc(&q2_scores, &q2_labels)
     );
+    if jitter_draws > 0 {
+        // How the chosen grasps' jittered rates spread, for failures and for successes.
+        for (name, v) in [("failures", &robust[0]), ("successes", &robust[1])] {
+            let mean = v.iter().sum::<f64>() / v.len().max(1) as f64;
+            let bins = [(0.0, 0.0), (0.01, 0.49), (0.5, 0.99), (1.0, 1.0)].map(|(lo, hi)| v.iter().filter(|&&p| p >= lo - 1e-9 && p <= hi + 1e-9).count());
+            eprintln!("{name}: {} grasps, mean jittered rate {mean:.3}; rate 0: {}, below 0.5: {}, 0.5 to below 1: {}, 1: {}", v.len(), bins[0], bins[1], bins[2], bins[3]);
+        }
+    }
     Ok(())
 }
