@@ -828,22 +828,29 @@ fn q2_step_trains_q2_alone() {
     assert!(q1_before.len() == q1_after.len() && q1_before.iter().zip(&q1_after).all(|((n, a), (m, b))| n == m && a.equal(b)), "q1 must not change");
 }
 
-/// `agent.finger_clearance`: at a pixel on a narrow, long block, every angle drawn (random or
-/// by q2, hot enough that every angle would come up) is one whose open fingers land on the
-/// floor beside the block; without the key the other angles are drawn too. Bad values are refused.
-#[test]
-fn finger_clearance_draws_only_clear_angles() {
+/// The finger-clearance tests' scene: a 64-px view at 3.125 mm per pixel (as the default
+/// view), a 4-cm-tall block 6 px (1.9 cm) across the rows and 38 px (12 cm) along the columns,
+/// and a mask that allows only the pixel (32, 32) on it.
+fn block_scene() -> (usize, SimConfig, Vec<f32>, Grid<bool>) {
     let side = 64;
     let mut sim_cfg = SimConfig::default();
     sim_cfg.view.pixels = side;
-    sim_cfg.view.size = 0.2; // 3.125 mm per pixel, as the default view
+    sim_cfg.view.size = 0.2;
     sim_cfg.tray.floor_size = 0.2;
-    // A 4-cm-tall block 6 px (1.9 cm) across the rows and 38 px (12 cm) along the columns.
     let map: Vec<f32> = (0..side * side)
         .map(|i| if (29..35).contains(&(i / side)) && (13..51).contains(&(i % side)) { 0.04 } else { 0.0 })
         .collect();
     let mut mask = Grid::filled(side, side, false);
     mask[(32, 32)] = true;
+    (side, sim_cfg, map, mask)
+}
+
+/// `agent.finger_clearance`: at a pixel on a narrow, long block, every angle drawn (random or
+/// by q2, hot enough that every angle would come up) is one whose open fingers land on the
+/// floor beside the block; without the key the other angles are drawn too. Bad values are refused.
+#[test]
+fn finger_clearance_draws_only_clear_angles() {
+    let (side, sim_cfg, map, mask) = block_scene();
     let grid = Grid { rows: side, cols: side, data: map.clone() };
     let mut rng = rand::rngs::StdRng::seed_from_u64(9);
     let mut drawn = |clearance: Option<f64>| {
@@ -884,16 +891,7 @@ fn finger_clearance_draws_only_clear_angles() {
 /// check the steps along the block come up.
 #[test]
 fn finger_clearance_holds_for_half_step_angles() {
-    let side = 64;
-    let mut sim_cfg = SimConfig::default();
-    sim_cfg.view.pixels = side;
-    sim_cfg.view.size = 0.2;
-    sim_cfg.tray.floor_size = 0.2;
-    let map: Vec<f32> = (0..side * side)
-        .map(|i| if (29..35).contains(&(i / side)) && (13..51).contains(&(i % side)) { 0.04 } else { 0.0 })
-        .collect();
-    let mut mask = Grid::filled(side, side, false);
-    mask[(32, 32)] = true;
+    let (side, sim_cfg, map, mask) = block_scene();
     let mut rng = rand::rngs::StdRng::seed_from_u64(4);
     let pi = std::f32::consts::PI;
     let mut steps = |clearance: Option<f64>| {

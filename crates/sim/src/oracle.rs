@@ -128,6 +128,7 @@ impl Oracle {
     /// Runs `episodes` whole episodes (seeds seed, seed+1, …).
     pub fn run(&self, env: &mut BinPickingEnv, episodes: usize, seed: u64) -> Result<OracleRun> {
         let candidates = self.candidates.max(1);
+        let judge = self.judge.max(1);
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0x0_7ac1e);
         let count = env.config().objects.count;
         let mut by_left: Vec<LeftStats> = (0..=count).map(|n| LeftStats { objects_left: n, ..Default::default() }).collect();
@@ -140,7 +141,6 @@ impl Oracle {
                 let side = mask.rows;
                 let on = mask.true_cells();
                 let first = self.heuristic.choose(env.observe(), env.config(), &mut rng);
-                let judge = self.judge.max(1);
                 let (mut best, mut tried) = (None::<(GraspAction, usize)>, 0);
                 while tried < candidates {
                     let a = self.candidate(tried, first, &on, side, &mut rng);
