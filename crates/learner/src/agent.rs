@@ -135,9 +135,15 @@ impl Agent {
         let mut q2 = Q2Net::new(&cfg.q2, device, ConvMode::Equivariant)?;
         // The output layers start small, so both networks start near Q = 0.5 everywhere (a
         // uniform Boltzmann policy) instead of saturated sigmoids whose gradients vanish.
+        // Every filter coefficient is drawn at He's gain; another gain rescales the draw
+        // (skipped at 2, so default runs stay bit for bit what they were).
+        let filter_scale = (cfg.init_gain / 2.0).sqrt();
         for (vs, head) in [(q1.var_store(), "head2."), (q2.var_store(), "head.")] {
             tch::no_grad(|| {
                 for (name, mut t) in vs.variables() {
+                    if cfg.init_gain != 2.0 && (name == "weights" || name.ends_with(".weights")) {
+                        let _ = t.g_mul_scalar_(filter_scale);
+                    }
                     if name.starts_with(head) {
                         let _ = t.g_mul_scalar_(cfg.head_init_scale);
                     }

@@ -314,6 +314,18 @@ pub struct LearnerConfig {
     /// The initial weights of both output layers are multiplied by this.
     #[serde(default = "one")]
     pub head_init_scale: f64,
+    /// The variance gain of every convolution's random initial filter: the expected squared
+    /// filter norm per output channel (so its output's second moment over its input's, on
+    /// unit inputs). 2 (the default): He's gain for a ReLU network, which keeps activations
+    /// at their input's scale through any depth. 1: e2cnn's `generalized_he_init`, which the
+    /// original uses: each coefficient has variance 1/(input irrep types × basis elements
+    /// of that type feeding the output irrep) and each basis element a squared norm equal to
+    /// its output irrep's dimension (checked on the reference bases), so each output channel
+    /// gets a unit filter norm, and the signal halves at every ReLU; after q1's ~20 layers the
+    /// untrained original reads Q = 0.5 everywhere, where gain 2 saturates the `paper`
+    /// preset's q1 at Q ≈ 1. Applied by scaling the He draw by √(gain / 2).
+    #[serde(default = "two")]
+    pub init_gain: f64,
     /// The number format of every convolution (`f32` or `bf16`; parameters and Adam stay
     /// f32). A config without the key (runs saved before it existed) computes in f32.
     #[serde(default)]
@@ -328,6 +340,10 @@ fn one() -> f64 {
     1.0
 }
 
+fn two() -> f64 {
+    2.0
+}
+
 impl LearnerConfig {
     /// The exact networks of the original (sections 2.1–2.3).
     pub fn paper() -> Self {
@@ -339,6 +355,8 @@ impl LearnerConfig {
             input_scale: 1.0,
             q1_centre_input: false,
             head_init_scale: 1.0,
+            // e2cnn's initialisation, as the original: unit gain (stop 37, docs/experiments.md).
+            init_gain: 1.0,
             precision: Precision::F32,
             agent: AgentConfig::default(),
             train: TrainConfig::default(),
@@ -367,6 +385,7 @@ impl LearnerConfig {
             // small random heads the untrained q2 read anywhere from 0.15 to 0.97 on real crops
             // (saturated sigmoids, tiny gradients, failure targets near 1).
             head_init_scale: 0.0,
+            init_gain: 2.0,
             // bf16 convolutions where the CPU has them natively (AMX, or AVX-512 BF16 since
             // stop 35): the same learning at a fraction of the SGD time (docs/experiments.md,
             // "bf16 convolutions and two SGD steps per grasp" and stop 35); elsewhere f32. A run
@@ -453,6 +472,9 @@ impl LearnerConfig {
         }
         if let Some(c) = a.finger_clearance.filter(|c| !(c.is_finite() && *c >= 0.0)) {
             return bad(format!("agent.finger_clearance {c} must be a finite number of metres ≥ 0"));
+        }
+        if !(self.init_gain > 0.0 && self.init_gain <= 16.0) {
+            return bad(format!("init_gain {} must be in (0, 16] (2: He, 1: e2cnn's generalised He init)", self.init_gain));
         }
         if a.q2_extra_steps > 64 {
             return bad(format!("agent.q2_extra_steps {} must be at most 64", a.q2_extra_steps));

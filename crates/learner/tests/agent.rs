@@ -1005,3 +1005,48 @@ fn half_step_angles_find_the_grasp_between_two_of_q2s_angles() {
         assert_eq!(t.theta, sim::GraspAction::theta_of(t.angle, 8));
     }
 }
+
+/// `init_gain` rescales the He draw of every filter coefficient by √(gain / 2), in both
+/// networks, and leaves the biases (zero) alone; at the same seed everything else is the
+/// same draw. Halving the gain shrinks the untrained logits (the signal halves at every
+/// ReLU layer instead of keeping its scale), which is what keeps e2cnn's untrained q1 at
+/// Q ≈ 0.5; the check that the logits shrink would fail if the scale missed a layer kind.
+#[test]
+fn init_gain_rescales_every_filter_draw() {
+    let mut cfg = LearnerConfig::fast();
+    cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![2, 4], kernel: 3, head_channels: 4 };
+    cfg.q1_downsample = 1;
+    cfg.q2 = Q2Config { rotations: 16, fields: vec![1, 2], first_kernel: 5, block_kernel: 3, crop: 16, primitives: 1, aux_outputs: 0 };
+    cfg.head_init_scale = 1.0;
+    let he = seeded_agent(11, &cfg, 32, 4).unwrap();
+    cfg.init_gain = 1.0;
+    let e2 = seeded_agent(11, &cfg, 32, 4).unwrap();
+    let (mut filters, mut biases) = (0, 0);
+    for (a, b) in [(he.q1.var_store(), e2.q1.var_store()), (he.q2.var_store(), e2.q2.var_store())] {
+        let vb = b.variables();
+        for (name, t) in a.variables() {
+            let u = &vb[&name];
+            if name.ends_with("weights") {
+                let want = &t * (0.5f64).sqrt();
+                assert!(u.allclose(&want, 1e-6, 1e-7, false), "{name}: not the He draw × 1/√2");
+                filters += 1;
+            } else {
+                assert!(u.equal(&t), "{name} changed with the gain");
+                biases += 1;
+            }
+        }
+    }
+    assert!(filters >= 10 && biases >= 5, "only {filters} filter and {biases} bias tensors seen");
+    let map = random_map(32, 4);
+    let logits = |ag: &Agent| {
+        let hm = ag.heightmaps(&[map.as_slice()]);
+        ag.q1_logits(&hm).unwrap().std(true).double_value(&[])
+    };
+    let (s_he, s_e2) = (logits(&he), logits(&e2));
+    // Every path from q1's input to a logit passes the stem and the head's two
+    // convolutions at least: (1/√2)³ ≈ 0.35 or less.
+    assert!(s_e2 < 0.36 * s_he && s_e2 > 0.0, "untrained q1 logit spread {s_e2} at gain 1 against {s_he} at gain 2");
+    cfg.init_gain = 0.0;
+    let err = seeded_agent(11, &cfg, 32, 4).err().expect("gain 0 accepted").to_string();
+    assert!(err.contains("init_gain"), "{err}");
+}
