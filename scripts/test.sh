@@ -44,8 +44,11 @@ trap 'rm -f "$log"; rm -rf "$render_dir" "$(dirname "$run_dir")"' EXIT
 "$ROOT/symgrasp" --threads 2 train --grasps 60 --eval-every 30 --eval-grasps 5 --seed 3 \
   --learner-config "$ROOT/scripts/testdata/tiny-learner.toml" --out "$run_dir" --no-progress > /dev/null 2>&1 &
 train_pid=$!
-for _ in $(seq 1 600); do
+# Wait while the run lives (up to 30 min): on a machine busy with other jobs the first
+# checkpoint took more than the 5 min this loop allowed before.
+for _ in $(seq 1 3600); do
   [ -f "$run_dir/checkpoint/state.json" ] && break
+  kill -0 "$train_pid" 2>/dev/null || break
   sleep 0.5
 done
 kill -9 "$train_pid" 2>/dev/null || true
