@@ -321,9 +321,9 @@ pub struct LearnerConfig {
     /// original uses: each coefficient has variance 1/(input irrep types × basis elements
     /// of that type feeding the output irrep) and each basis element a squared norm equal to
     /// its output irrep's dimension (checked on the reference bases), so each output channel
-    /// gets a unit filter norm, and the signal halves at every ReLU; after q1's ~20 layers the
-    /// untrained original reads Q = 0.5 everywhere, where gain 2 saturates the `paper`
-    /// preset's q1 at Q ≈ 1. Applied by scaling the He draw by √(gain / 2).
+    /// gets a unit filter norm, and the signal halves at every ReLU. The untrained `paper`
+    /// preset's q1 read Q = 0.498 at its first choice with gain 1 and 0.988 with gain 2
+    /// (seed 1, stop 37 in docs/experiments.md). Applied by scaling the He draw by √(gain / 2).
     #[serde(default = "two")]
     pub init_gain: f64,
     /// The number format of every convolution (`f32` or `bf16`; parameters and Adam stay
