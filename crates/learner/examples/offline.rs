@@ -177,7 +177,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
         }
         if s < steps {
-            let batch = buf.sample(&mut rng, ac.batch, 0, angles);
+            let batch = buf.sample(&mut rng, ac.batch, learner::replay::NewestSlots::NONE, angles);
             terms.push(agent.sgd_step(&batch, &mut rng)?);
             if let Some(b) = ema_beta {
                 tch::no_grad(|| {

@@ -107,7 +107,7 @@ fn main() -> Res<()> {
             break;
         }
         let b = &train[rand::Rng::random_range(&mut rng, 0..train.len())];
-        let batch = b.sample(&mut rng, cfg.agent.batch, 0, angles);
+        let batch = b.sample(&mut rng, cfg.agent.batch, learner::replay::NewestSlots::NONE, angles);
         let maps: Vec<&[f32]> = batch.iter().map(|s| s.heightmap.as_slice()).collect();
         let hm = agent.heightmaps(&maps);
         let pix: Vec<(usize, usize, usize)> = batch

@@ -93,6 +93,14 @@ pub struct AgentConfig {
     pub buffer: usize,
     /// With a failed newest grasp, this many batch slots take the newest entries.
     pub prioritise_failures: usize,
+    /// This many batch slots take the newest entries (the newest grasp's augmented copies)
+    /// whatever its outcome; 0 = off (the paper). With `prioritise_failures` the larger
+    /// applies after a failure. Why: a uniform draw from a growing buffer trains little on the
+    /// newest grasps (at grasp 100 the one just made is drawn ~0.4 times in the next 50
+    /// steps), while the paper's failure prioritising, which fixes that for failures only,
+    /// cost `fast` early training success (stop 28). This keeps the batch's success/failure
+    /// balance that of the data.
+    pub newest_in_batch: usize,
     /// Augmented copies stored per grasp (0: the grasp itself).
     pub augment_copies: usize,
     pub augment_rotate: bool,
@@ -172,6 +180,11 @@ pub struct LrStep {
 }
 
 impl AgentConfig {
+    /// The batch slots the newest entries take (`prioritise_failures`, `newest_in_batch`).
+    pub fn newest_slots(&self) -> crate::replay::NewestSlots {
+        crate::replay::NewestSlots { after_failure: self.prioritise_failures, always: self.newest_in_batch }
+    }
+
     /// (q1's, q2's) Adam rates for the SGD that follows the grasp with index `grasp`
     /// (`grasp` grasps done before it): the last schedule step with `from <= grasp`, else `lr`.
     pub fn lr_at(&self, grasp: usize) -> (f64, f64) {
@@ -254,6 +267,7 @@ impl Default for AgentConfig {
             sgd_steps_per_grasp: 1,
             buffer: 100_000,
             prioritise_failures: 4,
+            newest_in_batch: 0,
             augment_copies: 8,
             augment_rotate: true,
             augment_flip: true,
@@ -475,6 +489,9 @@ impl LearnerConfig {
         }
         if !(self.init_gain > 0.0 && self.init_gain <= 16.0) {
             return bad(format!("init_gain {} must be in (0, 16] (2: He, 1: e2cnn's generalised He init)", self.init_gain));
+        }
+        if a.newest_in_batch > a.batch {
+            return bad(format!("agent.newest_in_batch {} must be at most the batch ({})", a.newest_in_batch, a.batch));
         }
         if a.q2_extra_steps > 64 {
             return bad(format!("agent.q2_extra_steps {} must be at most 64", a.q2_extra_steps));

@@ -3,14 +3,35 @@
 //! Each real grasp is kept once (its heightmap and action) together with the augmentations
 //! drawn for it; every (grasp, augmentation) pair is one buffer entry, exactly as if the
 //! augmented copies were stored, at 1/8 of the memory. Entries leave FIFO at `capacity`.
-//! Sampling is uniform with replacement; with failure prioritising, when the newest grasp
-//! failed, the last `k` samples of a batch are replaced by the `k` newest entries.
+//! Sampling is uniform with replacement; the last slots of a batch can be given to the newest
+//! entries (the newest grasp's augmented copies): `NewestSlots::after_failure` of them when
+//! the newest grasp failed (the paper's failure prioritising), `NewestSlots::always` of them
+//! whatever its outcome; the larger applies.
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 
 use crate::augment::Augment;
+
+/// How many batch slots the newest entries take (see the module note).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct NewestSlots {
+    /// When the newest grasp failed (`agent.prioritise_failures`).
+    pub after_failure: usize,
+    /// Whatever the newest grasp's outcome (`agent.newest_in_batch`).
+    pub always: usize,
+}
+
+impl NewestSlots {
+    /// Uniform batches, nothing prioritised.
+    pub const NONE: NewestSlots = NewestSlots { after_failure: 0, always: 0 };
+
+    /// The slots for a batch when the newest grasp failed or not.
+    fn count(self, newest_failed: bool) -> usize {
+        if newest_failed { self.after_failure.max(self.always) } else { self.always }
+    }
+}
 
 /// One real grasp as it happened.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -123,14 +144,15 @@ impl ReplayBuffer {
         Sample { heightmap: a.apply(&g.heightmap, g.side), row: clamp(r), col: clamp(c), angle: a.map_angle(g.angle, angles), reward: g.reward, outcome: g.outcome }
     }
 
-    /// A batch of `size` samples; see the module note for `prioritise_failures`.
-    pub fn sample<R: Rng>(&self, rng: &mut R, size: usize, prioritise_failures: usize, angles: usize) -> Vec<Sample> {
+    /// A batch of `size` samples; see the module note for `newest`.
+    pub fn sample<R: Rng>(&self, rng: &mut R, size: usize, newest: NewestSlots, angles: usize) -> Vec<Sample> {
         assert!(!self.is_empty(), "sampling an empty buffer");
         let n = self.entries.len();
         let mut idx: Vec<usize> = (0..size).map(|_| rng.random_range(0..n)).collect();
         let newest_failed = self.grasps.back().is_some_and(|g| g.reward <= 0.0);
-        if newest_failed && prioritise_failures > 0 {
-            let k = prioritise_failures.min(size).min(n);
+        let k = newest.count(newest_failed);
+        if k > 0 {
+            let k = k.min(size).min(n);
             for j in 0..k {
                 idx[size - k + j] = n - k + j;
             }

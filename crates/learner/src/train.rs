@@ -318,11 +318,11 @@ impl Trainer {
         if g + 1 > a.training_offset {
             self.agent.use_lr_at(g);
             for _ in 0..a.sgd_steps_per_grasp {
-                let batch = self.buffer.sample(&mut rng, a.batch, a.prioritise_failures, angles);
+                let batch = self.buffer.sample(&mut rng, a.batch, a.newest_slots(), angles);
                 loss = Some(self.agent.sgd_step(&batch, &mut rng)?);
             }
             for _ in 0..a.q2_extra_steps {
-                let batch = self.buffer.sample(&mut rng, a.batch, a.prioritise_failures, angles);
+                let batch = self.buffer.sample(&mut rng, a.batch, a.newest_slots(), angles);
                 self.agent.q2_step(&batch)?;
             }
         }
@@ -499,7 +499,7 @@ fn evaluate_choices(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, s
                     .collect();
                 adapt.push(Grasp { heightmap: hm, side: agent.side, row: c.row, col: c.col, angle: c.angle, reward: out.reward, outcome: Some(Outcome::from(&out)) }, &augs);
                 for _ in 0..adapt_steps {
-                    let batch = adapt.sample(rng, a.batch, a.prioritise_failures, angles);
+                    let batch = adapt.sample(rng, a.batch, a.newest_slots(), angles);
                     agent.sgd_step(&batch, rng)?;
                 }
             }

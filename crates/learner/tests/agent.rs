@@ -3,7 +3,7 @@
 
 use learner::augment::{sample_augment, Augment};
 use learner::config::{AgentConfig, Ensemble, FailureTarget, LearnerConfig};
-use learner::replay::{Grasp, Outcome, ReplayBuffer, Sample};
+use learner::replay::{Grasp, NewestSlots, Outcome, ReplayBuffer, Sample};
 use learner::{Agent, EquiNet, Q1Config, Q2Config};
 use rand::SeedableRng;
 use sim::{Grid, SimConfig};
@@ -263,6 +263,50 @@ fn augmentation_moves_image_and_action_together() {
 /// The buffer keeps each grasp once with its augmentations, FIFO, and puts the newest entries
 /// into the batch after a failure.
 #[test]
+fn replay_newest_in_batch_takes_the_newest_grasp_whatever_its_outcome() {
+    let side = 16;
+    let centre = side * side / 2 + side / 2;
+    let mut buf = ReplayBuffer::new(100);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+    let augs: Vec<Augment> = (0..8).map(|k| Augment { rot16: k as u8 * 2, t_row: 0.0, t_col: 0.0, flip: false }).collect();
+    let push = |buf: &mut ReplayBuffer, g: usize, reward: f32| {
+        buf.push(Grasp { heightmap: vec![g as f32; side * side], side, row: 8, col: 8, angle: 1, reward, outcome: None }, &augs);
+    };
+    for g in 0..6 {
+        push(&mut buf, g, (g % 2) as f32);
+    }
+    push(&mut buf, 6, 1.0);
+    let heights = |b: &[Sample]| b.iter().map(|s| s.heightmap[centre]).collect::<Vec<_>>();
+    let pf4 = NewestSlots { after_failure: 4, always: 0 };
+    // After a success failure prioritising leaves every slot to the uniform draw ...
+    let uniform: Vec<Sample> = (0..32).flat_map(|_| buf.sample(&mut rng, 8, pf4, 8)).collect();
+    assert!(heights(&uniform).iter().filter(|&&h| h == 6.0).count() < 64, "after a success prioritising alone is uniform");
+    // ... while `always` slots take the newest grasp's copies after a success ...
+    for _ in 0..16 {
+        let b = buf.sample(&mut rng, 8, NewestSlots { after_failure: 4, always: 2 }, 8);
+        assert_eq!(heights(&b[6..]), vec![6.0, 6.0], "the last 2 slots hold the newest success");
+        assert!(b[6..].iter().all(|s| s.reward == 1.0));
+    }
+    // ... and after a failure the larger of the two counts applies.
+    push(&mut buf, 7, 0.0);
+    for (slots, k) in [(NewestSlots { after_failure: 2, always: 3 }, 3), (NewestSlots { after_failure: 5, always: 1 }, 5)] {
+        let b = buf.sample(&mut rng, 8, slots, 8);
+        assert_eq!(heights(&b[8 - k..]), vec![7.0; k], "{slots:?}: the last {k} slots hold the newest failure");
+    }
+    // Off, nothing is forced: over many batches the newest grasp is drawn at its share.
+    let off: Vec<Sample> = (0..64).flat_map(|_| buf.sample(&mut rng, 8, NewestSlots::NONE, 8)).collect();
+    let share = heights(&off).iter().filter(|&&h| h == 7.0).count() as f64 / off.len() as f64;
+    assert!(share < 0.3, "uniform draws give the newest of 8 grasps ~1/8 of the slots, got {share}");
+    // The switch is checked against the batch.
+    let mut cfg = LearnerConfig::lite();
+    cfg.agent.newest_in_batch = cfg.agent.batch + 1;
+    let err = cfg.validate(128).unwrap_err().to_string();
+    assert!(err.contains("newest_in_batch"), "{err}");
+    cfg.agent.newest_in_batch = cfg.agent.batch;
+    cfg.validate(128).unwrap();
+}
+
+#[test]
 fn replay_prioritises_the_newest_failure() {
     let side = 16;
     let mut buf = ReplayBuffer::new(20);
@@ -273,7 +317,8 @@ fn replay_prioritises_the_newest_failure() {
     }
     assert_eq!(buf.len(), 20, "capacity");
     assert_eq!(buf.grasps(), 3, "grasps no entry refers to are dropped");
-    let batch = buf.sample(&mut rng, 8, 4, 8);
+    let pf4 = NewestSlots { after_failure: 4, always: 0 };
+    let batch = buf.sample(&mut rng, 8, pf4, 8);
     let centre = side * side / 2 + side / 2;
     for s in &batch[4..] {
         assert_eq!(s.heightmap[centre], 4.0, "the newest (failed) grasp fills the last 4 slots");
@@ -283,12 +328,12 @@ fn replay_prioritises_the_newest_failure() {
     let back = ReplayBuffer::from_tensors(&buf.to_tensors()).unwrap();
     let mut r1 = rand::rngs::StdRng::seed_from_u64(7);
     let mut r2 = rand::rngs::StdRng::seed_from_u64(7);
-    assert_eq!(buf.sample(&mut r1, 8, 4, 8), back.sample(&mut r2, 8, 4, 8));
+    assert_eq!(buf.sample(&mut r1, 8, pf4, 8), back.sample(&mut r2, 8, pf4, 8));
     assert_eq!(batch[7].outcome, Some(Outcome { blocked: true, closed_empty: true }), "the outcome travels with the grasp");
     // A buffer saved before outcomes were recorded reads them as unknown.
     let old: Vec<_> = buf.to_tensors().into_iter().filter(|(n, _)| n != "outcomes").collect();
     let back = ReplayBuffer::from_tensors(&old).unwrap();
-    assert!(back.sample(&mut r1, 8, 0, 8).iter().all(|s| s.outcome.is_none()));
+    assert!(back.sample(&mut r1, 8, NewestSlots::NONE, 8).iter().all(|s| s.outcome.is_none()));
     // A corrupt outcome code is refused by name, not read as unknown.
     let bad: Vec<_> = buf
         .to_tensors()
