@@ -100,7 +100,7 @@ pub struct AgentConfig {
     /// steps), while the paper's failure prioritising, which fixes that for failures only,
     /// cost `fast` early training success (stop 28). This keeps the batch's success/failure
     /// balance that of the data. Measured (stop 39, `lite`, N = 2): +0.025 ± 0.061 test success
-    /// at 150 grasps over 12 paired runs, −0.049 ± 0.060 at 300 over 4: no effect beyond the
+    /// at 150 grasps over 12 paired runs, −0.013 ± 0.106 at 300 over 4: no effect beyond the
     /// seed spread, hence off.
     pub newest_in_batch: usize,
     /// Augmented copies stored per grasp (0: the grasp itself).
