@@ -15,7 +15,7 @@ use std::collections::VecDeque;
 use crate::augment::Augment;
 
 /// How many batch slots the newest entries take (see the module note).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct NewestSlots {
     /// When the newest grasp failed (`agent.prioritise_failures`).
     pub after_failure: usize,
@@ -150,12 +150,9 @@ impl ReplayBuffer {
         let n = self.entries.len();
         let mut idx: Vec<usize> = (0..size).map(|_| rng.random_range(0..n)).collect();
         let newest_failed = self.grasps.back().is_some_and(|g| g.reward <= 0.0);
-        let k = newest.count(newest_failed);
-        if k > 0 {
-            let k = k.min(size).min(n);
-            for j in 0..k {
-                idx[size - k + j] = n - k + j;
-            }
+        let k = newest.count(newest_failed).min(size).min(n);
+        for j in 0..k {
+            idx[size - k + j] = n - k + j;
         }
         idx.into_iter().map(|i| self.materialise(self.entries[i], angles)).collect()
     }

@@ -260,8 +260,8 @@ fn augmentation_moves_image_and_action_together() {
     assert_eq!(Augment { rot16: 0, t_row: 0.0, t_col: 0.0, flip: true }.map_angle(3, 8), 5);
 }
 
-/// The buffer keeps each grasp once with its augmentations, FIFO, and puts the newest entries
-/// into the batch after a failure.
+/// With `always` slots the newest grasp's copies end every batch, after a success as after a
+/// failure; off, the newest grasp is drawn at its share.
 #[test]
 fn replay_newest_in_batch_takes_the_newest_grasp_whatever_its_outcome() {
     let side = 16;
@@ -306,6 +306,8 @@ fn replay_newest_in_batch_takes_the_newest_grasp_whatever_its_outcome() {
     cfg.validate(128).unwrap();
 }
 
+/// The buffer keeps each grasp once with its augmentations, FIFO, and puts the newest entries
+/// into the batch after a failure.
 #[test]
 fn replay_prioritises_the_newest_failure() {
     let side = 16;
