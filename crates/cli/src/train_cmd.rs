@@ -246,6 +246,8 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         success_rate: out.success_rate,
         mean_reward: out.mean_reward,
         repeated_failures: out.repeated_failures,
+        last_object_attempts: Some(out.last_object_attempts),
+        last_object_success: out.last_object_success(),
     };
     if let Err(e) = append_eval_record(&args.run, &record) {
         eprintln!("warning: the result was not recorded: {e}");
@@ -253,7 +255,14 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     if args.json {
         println!(
             "{}",
-            serde_json::json!({"grasps": args.grasps, "success_rate": out.success_rate, "mean_reward": out.mean_reward, "repeated_failures": out.repeated_failures})
+            serde_json::json!({
+                "grasps": args.grasps,
+                "success_rate": out.success_rate,
+                "mean_reward": out.mean_reward,
+                "repeated_failures": out.repeated_failures,
+                "last_object_attempts": out.last_object_attempts,
+                "last_object_success": out.last_object_success(),
+            })
         );
     } else {
         println!(
@@ -263,6 +272,10 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
             out.mean_reward,
             100.0 * out.repeated_failures
         );
+        match out.last_object_success() {
+            Some(r) => println!("{} grasps with one object left: success rate {r:.3}", out.last_object_attempts),
+            None => println!("no grasp with one object left"),
+        }
     }
     Ok(())
 }

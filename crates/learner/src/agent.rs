@@ -243,10 +243,14 @@ impl Agent {
     }
 
     /// What q1 sees of heightmaps (B, 1, side, side): heights × `input_scale`, average-pooled
-    /// by `q1_downsample`, minus each image's mean with `q1_centre_input`.
+    /// by `q1_downsample`, minus each image's mean with `q1_centre_input`, or minus the fixed
+    /// `q1_input_offset` (metres) before scaling.
     pub fn q1_input(&self, hm: &Tensor) -> Tensor {
         let d = self.cfg.q1_downsample as i64;
-        let mut x = hm * self.cfg.input_scale;
+        let mut x = match self.cfg.q1_input_offset {
+            Some(o) => (hm - o) * self.cfg.input_scale,
+            None => hm * self.cfg.input_scale,
+        };
         if d > 1 {
             x = x.avg_pool2d([d, d], [d, d], [0, 0], false, true, None::<i64>);
         }

@@ -327,6 +327,16 @@ pub struct LearnerConfig {
     /// every filter sees both signs.
     #[serde(default)]
     pub q1_centre_input: bool,
+    /// q1 sees each heightmap minus this many metres (then × `input_scale`), in place of its
+    /// own mean: a fixed reference. Why: an image's mean is mostly the tray walls and the
+    /// objects, and it falls as the tray empties (0.045–0.048 m with 15 GraspNet-1B objects,
+    /// 0.030 m with the last one, measured over three heuristic episodes), so under
+    /// `q1_centre_input` an object on the floor enters q1 0.3 units (at scale 20) higher
+    /// when it is alone than in clutter, and every spot's input moves when anything
+    /// elsewhere is lifted. A constant keeps the floor at one value in every scene and, like
+    /// the mean, gives filters both signs. Cannot be combined with `q1_centre_input`.
+    #[serde(default)]
+    pub q1_input_offset: Option<f64>,
     /// The initial weights of both output layers are multiplied by this.
     #[serde(default = "one")]
     pub head_init_scale: f64,
@@ -370,6 +380,7 @@ impl LearnerConfig {
             q2: Q2Config::paper(),
             input_scale: 1.0,
             q1_centre_input: false,
+            q1_input_offset: None,
             head_init_scale: 1.0,
             // e2cnn's initialisation, as the original: unit gain (stop 37, docs/experiments.md).
             init_gain: 1.0,
@@ -397,6 +408,7 @@ impl LearnerConfig {
             q2: Q2Config { rotations: 16, fields: vec![4, 8, 16, 32], first_kernel: 7, block_kernel: 5, crop: 32, primitives: 1, aux_outputs: 0 },
             input_scale: 20.0,
             q1_centre_input: true,
+            q1_input_offset: None,
             // Zeroed output layers: both networks start at exactly Q = 0.5 on any input. With
             // small random heads the untrained q2 read anywhere from 0.15 to 0.97 on real crops
             // (saturated sigmoids, tiny gradients, failure targets near 1).
@@ -491,6 +503,14 @@ impl LearnerConfig {
         }
         if !(self.init_gain > 0.0 && self.init_gain <= 16.0) {
             return bad(format!("init_gain {} must be in (0, 16] (2: He, 1: e2cnn's generalised He init)", self.init_gain));
+        }
+        if let Some(o) = self.q1_input_offset {
+            if !(o.is_finite() && o.abs() <= 1.0) {
+                return bad(format!("q1_input_offset {o} must be a finite number of metres within ±1"));
+            }
+            if self.q1_centre_input {
+                return bad("q1_input_offset and q1_centre_input both set: q1's input takes one reference, a constant or each image's mean".into());
+            }
         }
         if a.newest_in_batch > a.batch {
             return bad(format!("agent.newest_in_batch {} must be at most the batch ({})", a.newest_in_batch, a.batch));

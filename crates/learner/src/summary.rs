@@ -45,6 +45,12 @@ pub struct EvalRecord {
     pub success_rate: f64,
     pub mean_reward: f64,
     pub repeated_failures: f64,
+    /// Test grasps with one object left and their success; `None` in records written before
+    /// they were counted (and the success also where no test grasp saw one object alone).
+    #[serde(default)]
+    pub last_object_attempts: Option<usize>,
+    #[serde(default)]
+    pub last_object_success: Option<f64>,
 }
 
 impl EvalRecord {

@@ -61,6 +61,13 @@ pub struct EvalPoint {
     /// saved before it existed.
     #[serde(default)]
     pub test_repeated_failures: f64,
+    /// Test grasps made with one object left in the tray, and their success (`None` where
+    /// there were none): the state a greedy policy most often gets stuck in. Absent in runs
+    /// saved before it existed.
+    #[serde(default)]
+    pub test_last_object_attempts: usize,
+    #[serde(default)]
+    pub test_last_object_success: Option<f64>,
     pub eval_grasps: usize,
     /// Success over the last 150 training grasps (fewer at the start).
     pub train_success_last150: f64,
@@ -379,6 +386,8 @@ impl Trainer {
             test_success: out.success_rate,
             test_reward: out.mean_reward,
             test_repeated_failures: out.repeated_failures,
+            test_last_object_attempts: out.last_object_attempts,
+            test_last_object_success: out.last_object_success(),
             eval_grasps: grasps,
             train_success_last150: self.recent_success(150),
             wall_s: self.state.wall_s,
@@ -446,6 +455,16 @@ pub struct EvalOutcome {
     /// Fraction of the failures that re-tried the spot of the failure just before them
     /// (within `REPEAT_PX` pixels, same episode): a policy stuck on a grasp it cannot do.
     pub repeated_failures: f64,
+    /// Test grasps made with one object left in the tray, and how many of them lifted it.
+    pub last_object_attempts: usize,
+    pub last_object_successes: usize,
+}
+
+impl EvalOutcome {
+    /// Success on the last object (`None` where no test grasp saw one object alone).
+    pub fn last_object_success(&self) -> Option<f64> {
+        (self.last_object_attempts > 0).then(|| self.last_object_successes as f64 / self.last_object_attempts as f64)
+    }
 }
 
 /// Two failed grasps this close (pixels, in both row and column) count as the same attempt.
@@ -472,6 +491,7 @@ fn evaluate_choices(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, s
     let a = agent.cfg.agent.clone();
     let angles = agent.angles();
     let (mut succ, mut reward) = (0usize, 0.0f64);
+    let (mut alone, mut alone_succ) = (0usize, 0usize);
     let mut streak = FailureStreak::new(protocol);
     let mut episode = 0u64;
     env.reset(episode_seed(seed, EVAL_EPISODES, episode))?;
@@ -485,8 +505,13 @@ fn evaluate_choices(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, s
         let hm = obs.heightmap.data.clone();
         let mask = agent.mask_of(&obs.heightmap, env.view());
         let c = agent.select(&hm, &mask, streak.tau, false, rng)?;
+        let last_object = env.objects_left() == 1;
         let out = env.step(c.action())?;
         succ += out.report.success as usize;
+        if last_object {
+            alone += 1;
+            alone_succ += out.report.success as usize;
+        }
         reward += out.reward as f64;
         streak.record(c.row, c.col, out.report.success);
         if let Some(snap) = &start {
@@ -509,7 +534,13 @@ fn evaluate_choices(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, s
         agent.restore(snap);
     }
     let n = grasps.max(1) as f64;
-    Ok(EvalOutcome { success_rate: succ as f64 / n, mean_reward: reward / n, repeated_failures: streak.repeated_failures() })
+    Ok(EvalOutcome {
+        success_rate: succ as f64 / n,
+        mean_reward: reward / n,
+        repeated_failures: streak.repeated_failures(),
+        last_object_attempts: alone,
+        last_object_successes: alone_succ,
+    })
 }
 
 /// The temperature of the next test grasp and the count of failures that re-tried the spot

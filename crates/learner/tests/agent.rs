@@ -702,6 +702,21 @@ fn centred_q1_input_ignores_a_constant_offset() {
     let y = plain.q1_input(&plain.heightmaps(&[raised.as_slice()]));
     let shift = (&y - &x).mean(tch::Kind::Float).double_value(&[]);
     assert!((shift - 0.02 * cfg.input_scale).abs() < 1e-4, "uncentred input moved by {shift}");
+    // A fixed reference: heights minus the offset, scaled, whatever else is in the scene.
+    cfg.q1_input_offset = Some(0.04);
+    let fixed = seeded_agent(0, &cfg, side, 8).unwrap();
+    let x = fixed.q1_input(&fixed.heightmaps(&[map.as_slice()]));
+    let want = plain.q1_input(&plain.heightmaps(&[map.as_slice()])) - 0.04 * cfg.input_scale;
+    assert!((&x - &want).abs().max().double_value(&[]) < 1e-5);
+    let floor = fixed.q1_input(&fixed.heightmaps(&[vec![0.0f32; side * side].as_slice()]));
+    assert!((floor + 0.04 * cfg.input_scale).abs().max().double_value(&[]) < 1e-6, "the floor reads −offset × scale");
+    // One reference only, and a sane one.
+    cfg.q1_centre_input = true;
+    let e = cfg.validate(side).unwrap_err().to_string();
+    assert!(e.contains("q1_input_offset") && e.contains("q1_centre_input"), "{e}");
+    cfg.q1_centre_input = false;
+    cfg.q1_input_offset = Some(f64::NAN);
+    assert!(cfg.validate(side).unwrap_err().to_string().contains("q1_input_offset"));
 }
 
 /// The `fast` and `lite` q1s start with every ReLU'd stage more than 5 % active on a
@@ -715,7 +730,10 @@ fn fast_q1_starts_with_no_dead_stage() {
     env.reset(5).unwrap();
     let side = env.view().pixels;
     let border = env.view().action_border;
-    for cfg in [LearnerConfig::fast(), LearnerConfig::lite()] {
+    // With a fixed reference in place of the image mean too (`q1_input_offset`).
+    let mut fixed = LearnerConfig::lite();
+    (fixed.q1_centre_input, fixed.q1_input_offset) = (false, Some(0.04));
+    for cfg in [LearnerConfig::fast(), LearnerConfig::lite(), fixed] {
         for seed in 0..8 {
             let agent = seeded_agent(seed, &cfg, side, border).unwrap();
             let hm = agent.heightmaps(&[env.observe().heightmap.data.as_slice()]);

@@ -57,6 +57,8 @@ fn record(success: f64, ensemble: Option<bool>) -> EvalRecord {
         success_rate: success,
         mean_reward: success,
         repeated_failures: 0.2,
+        last_object_attempts: None,
+        last_object_success: None,
     }
 }
 

@@ -131,6 +131,27 @@ fn adaptation_during_evaluation_is_undone() {
     let _ = std::fs::remove_dir_all(&run);
 }
 
+/// Evaluations count the test grasps made with one object left: with one object dropped every
+/// test grasp is one of them, and with six and two grasps none is.
+#[test]
+fn evaluation_counts_the_grasps_at_the_last_object() {
+    let run = dir("lastobj");
+    let mut cfg = tiny_run(0);
+    let t = Trainer::create(&run, cfg.clone(), Device::Cpu).unwrap();
+    let mut agent = t.agent;
+    let protocol = learner::train::EvalProtocol::greedy(0.002);
+    cfg.sim.objects.count = 1;
+    let mut rng = learner::train::stream(1, 2, 3);
+    let out = learner::train::evaluate(&mut agent, &mut sim::BinPickingEnv::new(cfg.sim.clone()).unwrap(), 6, 9, &protocol, &mut rng).unwrap();
+    assert_eq!(out.last_object_attempts, 6);
+    assert_eq!(out.last_object_successes as f64, (out.success_rate * 6.0).round());
+    assert_eq!(out.last_object_success(), Some(out.success_rate));
+    cfg.sim.objects.count = 6;
+    let out = learner::train::evaluate(&mut agent, &mut sim::BinPickingEnv::new(cfg.sim.clone()).unwrap(), 2, 9, &protocol, &mut rng).unwrap();
+    assert_eq!((out.last_object_attempts, out.last_object_success()), (0, None));
+    let _ = std::fs::remove_dir_all(&run);
+}
+
 /// The real-robot test protocol's temperature and the repeat count: τ rises after each failure
 /// and starts over after a success or in a new episode; a failure within 4 px of the failure
 /// just before it (same episode) is a repeat.
