@@ -329,8 +329,8 @@ pub struct LearnerConfig {
     pub q1_centre_input: bool,
     /// q1 sees each heightmap minus this many metres (then × `input_scale`), in place of its
     /// own mean: a fixed reference. Why: an image's mean is mostly the tray walls and the
-    /// objects, and it falls as the tray empties (0.045–0.048 m with 15 GraspNet-1B objects,
-    /// 0.030 m with the last one, measured over three heuristic episodes), so under
+    /// objects, and it falls as the tray empties (0.043–0.048 m with 15 GraspNet-1B objects,
+    /// 0.030 m with one left, over three heuristic episodes: `sim` example `view_mean`), so under
     /// `q1_centre_input` an object on the floor enters q1 0.3 units (at scale 20) higher
     /// when it is alone than in clutter, and every spot's input moves when anything
     /// elsewhere is lifted. A constant keeps the floor at one value in every scene and, like
