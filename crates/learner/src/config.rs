@@ -335,9 +335,9 @@ pub struct LearnerConfig {
     /// when it is alone than in clutter, and every spot's input moves when anything
     /// elsewhere is lifted. A constant keeps the floor at one value in every scene and, like
     /// the mean, gives filters both signs. Cannot be combined with `q1_centre_input`.
-    /// Measured (stop 40, `lite`, 0.04 m): +0.011 ± 0.040 test success on 500 test grasps
-    /// after 300 over 7 seeds, the last object level, training success over grasps 21–150
-    /// −0.116 ± 0.037: no gain and a slower start, hence unset in every preset.
+    /// Measured (stop 40, `lite`, 0.04 m): +0.024 ± 0.036 test success on 500 test grasps
+    /// after 300 over 8 seeds, the last object level, training success over grasps 21–150
+    /// −0.075 ± 0.052: no gain and a slower start, hence unset in every preset.
     #[serde(default)]
     pub q1_input_offset: Option<f64>,
     /// The initial weights of both output layers are multiplied by this.
