@@ -5,7 +5,8 @@
 //! with the filters expanded: selection caches them), the action mask, the whole
 //! loss and a whole SGD step.
 //!
-//! cargo run --release -p symgrasp-learner --example sgdparts -- THREADS [OBJECTS_DIR|-] [LEARNER_TOML]
+//! cargo run --release -p symgrasp-learner --example sgdparts -- THREADS [OBJECTS_DIR|-] [LEARNER_TOML|fast|lite|paper] [REPS]
+//! (REPS, default 7: the `paper` networks' parts take up to a minute each on a slow CPU.)
 mod common;
 use common::*;
 use learner::replay::Sample;
@@ -41,7 +42,7 @@ fn main() -> Res<()> {
     let maps: Vec<&[f32]> = batch.iter().map(|s| s.heightmap.as_slice()).collect();
     let hm = agent.heightmaps(&maps);
     let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(1);
-    let reps = 7;
+    let reps: usize = a.get(4).map(|r| r.parse()).transpose()?.unwrap_or(7);
     let t = |name: &str, f: &mut dyn FnMut()| {
         f();
         let mut v = vec![];
