@@ -196,13 +196,19 @@ def run_steps(threads, steps):
                       "sgd_s": [round(t, 2) for t in times]}), flush=True)
 
 
-def parts():
-    """The step's network passes on their own (inputs as the step's)."""
+def part_inputs():
+    """The two networks and the inputs the step's passes see: 8 heightmaps, 8 and 80 crops."""
     q1, q2, _ = networks()
     g = torch.Generator().manual_seed(1)
     hm = batch(g)[0]
     crops8 = torch.rand(8, 1, 32, 32, generator=g) * 0.08
     crops80 = torch.rand(80, 1, 32, 32, generator=g) * 0.08
+    return q1, q2, hm, crops8, crops80
+
+
+def parts():
+    """The step's network passes on their own (inputs as the step's)."""
+    q1, q2, hm, crops8, crops80 = part_inputs()
 
     def q1_fwd():
         with torch.no_grad():
@@ -240,11 +246,7 @@ def count_flops():
     gradients, which do the same arithmetic."""
     from torch.utils.flop_counter import FlopCounterMode
     torch.set_num_threads(2)
-    q1, q2, _ = networks()
-    g = torch.Generator().manual_seed(1)
-    hm = batch(g)[0]
-    crops8 = torch.rand(8, 1, 32, 32, generator=g) * 0.08
-    crops80 = torch.rand(80, 1, 32, 32, generator=g) * 0.08
+    q1, q2, hm, crops8, crops80 = part_inputs()
     counted = {"q1 fwd": lambda: q1(hm), "q1 fwd+bwd": lambda: q1(hm).sum().backward(),
                "q2 8 fwd+bwd": lambda: q2(crops8).sum().backward(), "q2 80 fwd": lambda: q2(crops80)}
     for name, f in counted.items():
@@ -253,12 +255,25 @@ def count_flops():
         print(json.dumps({"part": name, "gflop": round(fc.get_total_flops() / 1e9, 1)}), flush=True)
 
 
+def count_arg(i, default, name):
+    """Positional argument i as a count of at least 1 (a median needs one value)."""
+    if len(sys.argv) <= i:
+        return default
+    try:
+        n = int(sys.argv[i])
+    except ValueError:
+        sys.exit(f"{name} must be a whole number, got {sys.argv[i]!r}")
+    if n < 1:
+        sys.exit(f"{name} must be at least 1, got {n}")
+    return n
+
+
 def main():
     mode = sys.argv[1] if len(sys.argv) > 1 else "step"
     if mode == "step":
-        run_steps(int(sys.argv[2]) if len(sys.argv) > 2 else 2, int(sys.argv[3]) if len(sys.argv) > 3 else 4)
+        run_steps(count_arg(2, 2, "THREADS"), count_arg(3, 4, "STEPS"))
     elif mode == "parts":
-        time_parts(int(sys.argv[2]) if len(sys.argv) > 2 else 2, int(sys.argv[3]) if len(sys.argv) > 3 else 3)
+        time_parts(count_arg(2, 2, "THREADS"), count_arg(3, 3, "REPS"))
     elif mode == "flops":
         count_flops()
     else:

@@ -43,6 +43,9 @@ fn main() -> Res<()> {
     let hm = agent.heightmaps(&maps);
     let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(1);
     let reps: usize = a.get(4).map(|r| r.parse()).transpose()?.unwrap_or(7);
+    if reps == 0 {
+        return Err("REPS must be at least 1 (each part reports a median)".into());
+    }
     let t = |name: &str, f: &mut dyn FnMut()| {
         f();
         let mut v = vec![];

@@ -13,8 +13,9 @@ pub type Res<T> = Result<T, Box<dyn std::error::Error>>;
 pub fn learner_config(path: Option<&String>) -> Res<LearnerConfig> {
     let cfg = LearnerConfig::fast();
     let Some(p) = path.filter(|s| *s != "-") else { return Ok(cfg) };
-    if ["fast", "lite", "paper"].contains(&p.as_str()) {
-        return Ok(LearnerConfig::preset(p)?);
+    // A preset's name, else a file (`LearnerConfig::preset` knows the names).
+    if let Ok(preset) = LearnerConfig::preset(p) {
+        return Ok(preset);
     }
     let text = std::fs::read_to_string(p)?;
     if let Ok(run) = learner::train::RunConfig::from_toml(&text) {
