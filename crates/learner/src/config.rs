@@ -118,6 +118,11 @@ pub struct AgentConfig {
     /// scene unchanged, did so again until the episode ended (stop 24, docs/experiments.md).
     pub mask_dilation: Option<usize>,
     /// k of L1'' (pixels drawn from softmax(q1) per sample, q1 trained towards max q2 there); 0 = off.
+    /// The paper's 10 costs q2 a no-gradient pass over batch × k crops per step. Measured at 3
+    /// on `lite` (stop 42, docs/experiments.md): the SGD step 27 % shorter (`fast`'s time per
+    /// grasp a third shorter), learning level within the seed spread (−0.056 ± 0.072 after
+    /// 150 grasps over 12 seeds, +0.042 ± 0.048 on 500 test grasps after 300 over 8), so
+    /// `lite`, the preset for a time budget, takes 3; `fast` and `paper` keep the paper's 10.
     pub boltzmann_pixels: usize,
     /// Where L1'' draws its pixels: the whole action region (the original) or only the action
     /// mask (heights above 5 mm dilated by 4 px, the simulator's default mask), where the agent acts.
@@ -447,7 +452,8 @@ impl LearnerConfig {
     /// `fast` at a quarter of the paper's fields, for CPUs without native bf16 (AVX2, and
     /// AVX-512 without BF16), where `fast`'s f32 convolutions cost ~4 s per training grasp
     /// (1.6–1.8 s in bf16 on a Zen 4 with AVX-512 BF16, stop 35): the same structure and agent with q1 [4, 8, 16, 32], q2 [2, 4, 8, 16] and 3×3
-    /// kernels in q2's first block (its 32×32 stage held most of q2's arithmetic), which fits
+    /// kernels in q2's first block (its 32×32 stage held most of q2's arithmetic) and L1'' at
+    /// 3 pixels per sample (stop 42), which fits
     /// the 1 s per grasp budget there, at a cost in success measured in docs/experiments.md ("A preset
     /// for CPUs without bf16"). Adam's rate sits between `fast`'s 3e-4 (1.8 M parameters) and
     /// the stop-16 size's 1e-3 (83 k): these are 0.44 M.
@@ -458,6 +464,10 @@ impl LearnerConfig {
         c.q2.fields = vec![2, 4, 8, 16];
         c.q2.block_kernel = 3;
         c.agent.lr = 5e-4;
+        // L1'' at 3 pixels per sample, not 10: q2's no-gradient pass over 24 crops in place
+        // of 80 takes 27 % off the SGD step, and no learning cost showed over 8–12 seeds
+        // (docs/experiments.md, stop 42).
+        c.agent.boltzmann_pixels = 3;
         c
     }
 

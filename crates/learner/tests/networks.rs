@@ -271,7 +271,7 @@ fn precision_defaults_to_f32_for_old_configs() {
 
 /// Every preset is found by name and valid for the simulator's 128-px view; `lite` is `fast`
 /// with narrower networks (a third of `fast`'s parameters or fewer) and nothing else
-/// changed but Adam's rate; an unknown name is refused with the names there are.
+/// changed but Adam's rate and L1'''s pixel count; an unknown name is refused with the names there are.
 #[test]
 fn presets_by_name() {
     let _rng = torch_rng();
@@ -289,9 +289,12 @@ fn presets_by_name() {
     };
     let ((f1, f2), (l1, l2)) = (params(&fast), params(&lite));
     assert!(3 * l1 <= f1 && 3 * l2 <= f2, "lite {l1} / {l2} against fast {f1} / {f2}");
-    // Everything else is `fast`'s: with lite's widths, kernel and rate put back it is `fast`.
+    // `lite` draws fewer L1'' pixels, for time (stop 42).
+    assert!(lite.agent.boltzmann_pixels < fast.agent.boltzmann_pixels);
+    // Everything else is `fast`'s: with lite's widths, kernel, rate and L1'' pixels put back it is `fast`.
     let mut back = lite.clone();
     (back.preset, back.q1.fields, back.q2.fields, back.q2.block_kernel, back.agent.lr) = (fast.preset.clone(), fast.q1.fields.clone(), fast.q2.fields.clone(), fast.q2.block_kernel, fast.agent.lr);
+    back.agent.boltzmann_pixels = fast.agent.boltzmann_pixels;
     assert_eq!(back, fast);
     let err = LearnerConfig::preset("tiny").unwrap_err().to_string();
     assert!(err.contains("tiny") && err.contains("lite") && err.contains("paper"), "{err}");
