@@ -1028,14 +1028,18 @@ fn half_step_angles_find_the_grasp_between_two_of_q2s_angles() {
     let mut agent = seeded_agent(5, &cfg, 128, 16).unwrap();
     let crop = agent.cfg.q2.crop;
     let pi = std::f32::consts::PI;
+    let (n, p) = (128usize, 64usize);
     // Teach q2 that across a bar along the rows (θ = π/2, index 4) is the one grasp that
     // works, and across one at −π/8 θ = 3π/8 (index 3). Both are taught, not left to q2's C16
     // symmetry: on a pixel grid a turn by π/8 is only approximately a symmetry of q2, and a
-    // barely trained q2 carries the first bar's answer poorly to the second.
-    let crops = Tensor::cat(
-        &[0.0, -pi / 8.0].map(|phi| Tensor::from_slice(&bar(phi, crop, crop as f32 / 2.0)).view([1, 1, crop as i64, crop as i64])),
-        0,
-    );
+    // barely trained q2 carries the first bar's answer poorly to the second. The crops are
+    // cut from heightmaps as a choice cuts them (each minus its reference height), so the
+    // views q2 rates at test are the taught ones up to the turn's interpolation; taught on
+    // other inputs, q2 read ~0.12 at both candidate angles and which one led depended on the
+    // CPU's rounding.
+    let maps = [0.0, -pi / 8.0].map(|phi| bar(phi, n, p as f32));
+    let crops = agent.crops(&agent.heightmaps(&[maps[0].as_slice(), maps[1].as_slice()]), &[(0, p, p), (1, p, p)]);
+    assert_eq!(crops.size(), [2, 1, crop as i64, crop as i64]);
     let target = Tensor::from_slice(&[0.0f32, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0]).view([2, 8]);
     for _ in 0..80 {
         agent.opt2.zero_grad();
@@ -1043,7 +1047,6 @@ fn half_step_angles_find_the_grasp_between_two_of_q2s_angles() {
         loss.backward();
         agent.opt2.step();
     }
-    let (n, p) = (128usize, 64usize);
     // Only the bar's centre pixel may be chosen, so the check is q2's angle alone.
     let mut mask = Grid { rows: n, cols: n, data: vec![false; n * n] };
     mask[(p, p)] = true;

@@ -271,7 +271,7 @@ fn precision_defaults_to_f32_for_old_configs() {
 
 /// Every preset is found by name and valid for the simulator's 128-px view; `lite` is `fast`
 /// with narrower networks (a third of `fast`'s parameters or fewer) and nothing else
-/// changed but Adam's rate and L1'''s pixel count; an unknown name is refused with the names there are.
+/// changed but Adam's rate and the L1'' pixel count; an unknown name is refused with the names there are.
 #[test]
 fn presets_by_name() {
     let _rng = torch_rng();
