@@ -123,6 +123,8 @@ pub struct AgentConfig {
     /// grasp a third shorter), learning level within the seed spread (−0.056 ± 0.072 after
     /// 150 grasps over 12 seeds, +0.042 ± 0.048 on 500 test grasps after 300 over 8), so
     /// `lite`, the preset for a time budget, takes 3; `fast` and `paper` keep the paper's 10.
+    /// `fast` at 3 read −0.071 ± 0.089 after 150 grasps over 6 seeds, and `lite` at 20
+    /// −0.165 ± 0.065, its descents blocked more often (stop 43).
     pub boltzmann_pixels: usize,
     /// Where L1'' draws its pixels: the whole action region (the original) or only the action
     /// mask (heights above 5 mm dilated by 4 px, the simulator's default mask), where the agent acts.
