@@ -124,7 +124,9 @@ pub struct AgentConfig {
     /// 150 grasps over 12 seeds, +0.042 ± 0.048 on 500 test grasps after 300 over 8), so
     /// `lite`, the preset for a time budget, takes 3; `fast` and `paper` keep the paper's 10.
     /// `fast` at 3 read −0.071 ± 0.089 after 150 grasps over 6 seeds, and `lite` at 20
-    /// −0.165 ± 0.065, its descents blocked more often (stop 43).
+    /// −0.165 ± 0.065, its descents blocked more often (stop 43). The same `fast` runs continued
+    /// to 300 grasps read +0.021 ± 0.054 at 3, their descents blocked less at 6 of 6 seeds
+    /// (stop 44): 3 is the likely `fast` default once its README figures are measured again.
     pub boltzmann_pixels: usize,
     /// Where L1'' draws its pixels: the whole action region (the original) or only the action
     /// mask (heights above 5 mm dilated by 4 px, the simulator's default mask), where the agent acts.
