@@ -126,7 +126,9 @@ pub struct AgentConfig {
     /// `fast` at 3 read −0.071 ± 0.089 after 150 grasps over 6 seeds, and `lite` at 20
     /// −0.165 ± 0.065, its descents blocked more often (stop 43). The same `fast` runs continued
     /// to 300 grasps read +0.021 ± 0.054 at 3, their descents blocked less at 6 of 6 seeds
-    /// (stop 44): 3 is the likely `fast` default once its README figures are measured again.
+    /// (stop 44). The README's main job at 3 read 0.48 after 150 grasps against 0.84 at 10
+    /// (seed 0, stop 45), and every 150-grasp comparison so far has 3 behind, so `fast`, the
+    /// preset for CPUs whose bf16 already meets the time budget at 10, keeps 10.
     pub boltzmann_pixels: usize,
     /// Where L1'' draws its pixels: the whole action region (the original) or only the action
     /// mask (heights above 5 mm dilated by 4 px, the simulator's default mask), where the agent acts.
