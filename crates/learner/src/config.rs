@@ -128,7 +128,8 @@ pub struct AgentConfig {
     /// to 300 grasps read +0.021 ± 0.054 at 3, their descents blocked less at 6 of 6 seeds
     /// (stop 44). The README's main job at 3 read 0.48 after 150 grasps against 0.84 at 10
     /// (seed 0, stop 45), and every 150-grasp comparison so far has 3 behind, so `fast`, the
-    /// preset for CPUs whose bf16 already meets the time budget at 10, keeps 10.
+    /// preset for CPUs whose bf16 already meets the time budget at 10, keeps 10. Runs at 10 to
+    /// 150 grasps, then 3, learnt as those at 10 throughout to 300 (6 seeds, stop 45).
     pub boltzmann_pixels: usize,
     /// Where L1'' draws its pixels: the whole action region (the original) or only the action
     /// mask (heights above 5 mm dilated by 4 px, the simulator's default mask), where the agent acts.
