@@ -127,7 +127,7 @@ pub struct AgentConfig {
     /// −0.165 ± 0.065, its descents blocked more often (stop 43). The same `fast` runs continued
     /// to 300 grasps read +0.021 ± 0.054 at 3, their descents blocked less at 6 of 6 seeds
     /// (stop 44). The README's main job at 3 read 0.48 after 150 grasps against 0.84 at 10
-    /// (seed 0, stop 45), and every 150-grasp comparison so far has 3 behind, so `fast`, the
+    /// (seed 0; 0.75 against 0.80 at seed 1; stop 45), and every 150-grasp comparison so far has 3 behind, so `fast`, the
     /// preset for CPUs whose bf16 already meets the time budget at 10, keeps 10. Runs at 10 to
     /// 150 grasps, then 3, learnt as those at 10 throughout to 300 (6 seeds, stop 45).
     pub boltzmann_pixels: usize,
