@@ -225,8 +225,8 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     };
     agent.q1.load(&p1)?;
     agent.q2.load(&p2)?;
-    // Adaptation steps continue at the rate the schedule had reached with these weights.
-    agent.use_lr_at(weights);
+    // Adaptation steps continue at the rate and k of L1'' the schedules had reached with these weights.
+    agent.use_schedules_at(weights);
     let mut env = sim::BinPickingEnv::new(cfg.sim.clone())?;
     let mut rng = stream(args.seed, 99, 0);
     let protocol = EvalProtocol { tau: cfg.learner.agent.test_tau, adapt_steps: args.adapt_steps, tau_raise: args.tau_raise };

@@ -73,6 +73,9 @@ pub struct Agent {
     fingers: Option<sim::clearance::FingerClearance>,
     /// Whether choices are test choices (`set_evaluating`), for `Ensemble::Test`.
     evaluating: bool,
+    /// k of L1'' in the next SGD step: `agent.boltzmann_pixels_schedule` at the grasp that
+    /// `use_schedules_at` last set (grasp 0 until then).
+    l1b_pixels: usize,
 }
 
 /// The agent's action-mask rule: the episode's, with `agent.mask_dilation` in place of its
@@ -155,14 +158,15 @@ impl Agent {
         q1.set_precision(cfg.precision);
         q2.set_precision(cfg.precision);
         let a = &cfg.agent;
-        // The rates of the first SGD step; `use_lr_at` follows the schedule from there.
+        // The rates of the first SGD step; `use_schedules_at` follows the schedule from there.
         let (lr1, lr2) = a.lr_at(0);
         let opt1 = Adam::new(q1.var_store(), lr1, a.weight_decay, a.grad_clamp);
         let opt2 = Adam::new(q2.var_store(), lr2, a.weight_decay, a.grad_clamp);
         let mask = mask_rule(cfg, &sim::config::EpisodeConfig::default());
         let z_rule = sim::config::GripperConfig::default().z_rule;
         let fingers = finger_check(cfg, &sim::SimConfig::default());
-        Ok(Agent { cfg: cfg.clone(), q1, q2, opt1, opt2, device, side, border, mask, z_rule, fingers, evaluating: false })
+        let l1b_pixels = a.boltzmann_pixels_at(0);
+        Ok(Agent { cfg: cfg.clone(), q1, q2, opt1, opt2, device, side, border, mask, z_rule, fingers, evaluating: false, l1b_pixels })
     }
 
     /// Uses the run's action-mask rule (its `episode` settings) and grasp-height rule
@@ -190,12 +194,18 @@ impl Agent {
         Ok(self)
     }
 
-    /// Sets both optimisers to the rates `agent.lr_schedule` gives the SGD after the grasp
-    /// with index `grasp`.
-    pub fn use_lr_at(&mut self, grasp: usize) {
+    /// Sets what the agent's schedules give the SGD after the grasp with index `grasp`: both
+    /// optimisers' rates (`agent.lr_schedule`) and k of L1'' (`agent.boltzmann_pixels_schedule`).
+    pub fn use_schedules_at(&mut self, grasp: usize) {
         let (l1, l2) = self.cfg.agent.lr_at(grasp);
         self.opt1.lr = l1;
         self.opt2.lr = l2;
+        self.l1b_pixels = self.cfg.agent.boltzmann_pixels_at(grasp);
+    }
+
+    /// k of L1'' in the next SGD step.
+    pub fn l1b_pixels(&self) -> usize {
+        self.l1b_pixels
     }
 
     pub fn snapshot(&self) -> Snapshot {
@@ -629,7 +639,7 @@ impl Agent {
             }
         }
         // L1'': q1 at k pixels drawn from softmax(q1) over the action region, towards max q2 there.
-        let k = self.cfg.agent.boltzmann_pixels;
+        let k = self.l1b_pixels;
         let mut lb = Tensor::zeros([], (Kind::Float, self.device));
         if k > 0 {
             let region: Vec<usize> = (self.border..n - self.border)

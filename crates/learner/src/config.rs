@@ -131,6 +131,13 @@ pub struct AgentConfig {
     /// preset for CPUs whose bf16 already meets the time budget at 10, keeps 10. Runs at 10 to
     /// 150 grasps, then 3, learnt as those at 10 throughout to 300 (6 seeds, stop 45).
     pub boltzmann_pixels: usize,
+    /// k of L1'' from a training grasp on, e.g. `[{ from = 150, pixels = 3 }]`:
+    /// `boltzmann_pixels` for the SGD after grasps 1–150, 3 from the 151st grasp on. Empty:
+    /// `boltzmann_pixels` throughout (the paper). Why: k = 3 costs q2's no-gradient pass a
+    /// third of 10's crops, but has been behind 10 at 150 grasps in every comparison, while a
+    /// run at 10 handed to 3 at 150 grasps learnt as 10 does (stop 45); a schedule keeps 10's
+    /// first 150 grasps bit for bit and 3's step after them, in one command.
+    pub boltzmann_pixels_schedule: Vec<PixelsStep>,
     /// Where L1'' draws its pixels: the whole action region (the original) or only the action
     /// mask (heights above 5 mm dilated by 4 px, the simulator's default mask), where the agent acts.
     pub boltzmann_region: BoltzmannRegion,
@@ -193,6 +200,15 @@ pub struct LrStep {
     pub lr: f64,
 }
 
+/// One step of `agent.boltzmann_pixels_schedule`: k of L1'' for the SGD of every grasp after
+/// the first `from` grasps.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PixelsStep {
+    pub from: usize,
+    pub pixels: usize,
+}
+
 impl AgentConfig {
     /// The batch slots the newest entries take (`prioritise_failures`, `newest_in_batch`).
     pub fn newest_slots(&self) -> crate::replay::NewestSlots {
@@ -208,6 +224,13 @@ impl AgentConfig {
             None => (self.lr, self.q2_lr.unwrap_or(self.lr)),
             Some(s) => (s.lr, self.q2_lr.map_or(s.lr, |q2| q2 * (s.lr / self.lr))),
         }
+    }
+
+    /// k of L1'' for the SGD that follows the grasp with index `grasp` (`grasp` grasps done
+    /// before it): the last `boltzmann_pixels_schedule` step with `from <= grasp`, else
+    /// `boltzmann_pixels`.
+    pub fn boltzmann_pixels_at(&self, grasp: usize) -> usize {
+        self.boltzmann_pixels_schedule.iter().rev().find(|s| s.from <= grasp).map_or(self.boltzmann_pixels, |s| s.pixels)
     }
 }
 
@@ -289,6 +312,7 @@ impl Default for AgentConfig {
             failure_target: FailureTarget::CorrectedQ2,
             loss: LossKind::Huber,
             boltzmann_pixels: 10,
+            boltzmann_pixels_schedule: Vec::new(),
             boltzmann_region: BoltzmannRegion::Action,
             mask_dilation: None,
             q2_input: Q2Input::MinusZ,
@@ -511,6 +535,15 @@ impl LearnerConfig {
             }
             if i > 0 && s.from <= a.lr_schedule[i - 1].from {
                 return bad(format!("agent.lr_schedule[{i}]: from = {} must be greater than the step before's {}", s.from, a.lr_schedule[i - 1].from));
+            }
+        }
+        for (i, s) in a.boltzmann_pixels_schedule.iter().enumerate() {
+            if i > 0 && s.from <= a.boltzmann_pixels_schedule[i - 1].from {
+                return bad(format!(
+                    "agent.boltzmann_pixels_schedule[{i}]: from = {} must be greater than the step before's {}",
+                    s.from,
+                    a.boltzmann_pixels_schedule[i - 1].from
+                ));
             }
         }
         // Every choice runs q2 on this many crops at once; past a few hundred that is seconds

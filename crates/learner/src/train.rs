@@ -323,7 +323,7 @@ impl Trainer {
         self.buffer.push(Grasp { heightmap, side, row: choice.row, col: choice.col, angle: choice.angle, reward: out.reward, outcome: Some(Outcome::from(&out)) }, &augments);
         let mut loss = None;
         if g + 1 > a.training_offset {
-            self.agent.use_lr_at(g);
+            self.agent.use_schedules_at(g);
             for _ in 0..a.sgd_steps_per_grasp {
                 let batch = self.buffer.sample(&mut rng, a.batch, a.newest_slots(), angles);
                 loss = Some(self.agent.sgd_step(&batch, &mut rng)?);
