@@ -537,19 +537,9 @@ impl LearnerConfig {
             if !(s.lr > 0.0 && s.lr.is_finite()) {
                 return bad(format!("agent.lr_schedule[{i}]: lr {} must be a finite number > 0", s.lr));
             }
-            if i > 0 && s.from <= a.lr_schedule[i - 1].from {
-                return bad(format!("agent.lr_schedule[{i}]: from = {} must be greater than the step before's {}", s.from, a.lr_schedule[i - 1].from));
-            }
         }
-        for (i, s) in a.boltzmann_pixels_schedule.iter().enumerate() {
-            if i > 0 && s.from <= a.boltzmann_pixels_schedule[i - 1].from {
-                return bad(format!(
-                    "agent.boltzmann_pixels_schedule[{i}]: from = {} must be greater than the step before's {}",
-                    s.from,
-                    a.boltzmann_pixels_schedule[i - 1].from
-                ));
-            }
-        }
+        steps_in_order("agent.lr_schedule", a.lr_schedule.iter().map(|s| s.from))?;
+        steps_in_order("agent.boltzmann_pixels_schedule", a.boltzmann_pixels_schedule.iter().map(|s| s.from))?;
         // Every choice runs q2 on this many crops at once; past a few hundred that is seconds
         // and gigabytes per grasp, never a useful policy.
         if a.rerank_pixels > 256 {
@@ -602,6 +592,19 @@ impl LearnerConfig {
 }
 
 /// Merges `over` into `base`: tables key by key, recursively; anything else is replaced.
+/// A schedule's steps (`agent.lr_schedule`, `agent.boltzmann_pixels_schedule`) must start at
+/// strictly increasing grasps, so that "the last step with `from <= grasp`" is one step.
+fn steps_in_order(key: &str, froms: impl Iterator<Item = usize>) -> Result<()> {
+    let mut before: Option<usize> = None;
+    for (i, from) in froms.enumerate() {
+        if let Some(b) = before.filter(|&b| from <= b) {
+            return Err(LearnError::Config(format!("{key}[{i}]: from = {from} must be greater than the step before's {b}")));
+        }
+        before = Some(from);
+    }
+    Ok(())
+}
+
 fn merge(base: &mut toml::Value, over: toml::Value) {
     match (base, over) {
         (toml::Value::Table(b), toml::Value::Table(o)) => {

@@ -31,8 +31,9 @@ fn a_scheduled_rate_equals_resuming_with_the_rate_edited() {
 /// A run of `cfg` trained to its end, and its folder.
 fn trained(name: &str, cfg: learner::train::RunConfig) -> (Trainer, std::path::PathBuf) {
     let run = dir(name);
+    let grasps = cfg.learner.train.grasps;
     let mut t = Trainer::create(&run, cfg, Device::Cpu).unwrap();
-    while t.grasps_done() < 8 {
+    while t.grasps_done() < grasps {
         t.step().unwrap();
     }
     (t, run)
@@ -126,5 +127,5 @@ fn pixel_schedules_out_of_order_are_refused_and_steps_apply_from_their_grasp() {
     let from_toml = LearnerConfig::fast().with_overrides("[agent]\nboltzmann_pixels_schedule = [{ from = 150, pixels = 3 }]\n").unwrap();
     assert_eq!(from_toml.agent.boltzmann_pixels_schedule, vec![PixelsStep { from: 150, pixels: 3 }]);
     let e = LearnerConfig::fast().with_overrides("[agent]\nboltzmann_pixels_schedule = [{ from = 150, k = 3 }]\n").unwrap_err().to_string();
-    assert!(e.contains("k") || e.contains("pixels"), "{e}");
+    assert!(e.contains("unknown field `k`") && e.contains("`pixels`"), "{e}");
 }
