@@ -638,6 +638,29 @@ impl Agent {
                 l1 = l1 + self.term(&q1_pred_logit.index_select(0, &s), &target.index_select(0, &s));
             }
         }
+        // L1' at the 8 q1 cells around each grasp's (`agent.l1_neighbours`), same targets.
+        let wn = self.cfg.agent.l1_neighbours;
+        if wn > 0.0 {
+            let d = self.cfg.q1_downsample as i64;
+            let (lo, hi) = (self.border as i64, (n - self.border) as i64);
+            for want in [true, false] {
+                let (mut pick, mut tgt_of) = (Vec::new(), Vec::new());
+                for (i, s) in batch.iter().enumerate().filter(|(i, _)| success[*i] == want) {
+                    for (dr, dc) in (-1i64..=1).flat_map(|r| (-1i64..=1).map(move |c| (r, c))).filter(|&o| o != (0, 0)) {
+                        let (r, c) = (s.row as i64 + dr * d, s.col as i64 + dc * d);
+                        if (lo..hi).contains(&r) && (lo..hi).contains(&c) {
+                            pick.push(i as i64 * (n * n) as i64 + r * n as i64 + c);
+                            tgt_of.push(i as i64);
+                        }
+                    }
+                }
+                if !pick.is_empty() {
+                    let pred = q1_logit.view([-1]).index_select(0, &Tensor::from_slice(&pick).to_device(self.device));
+                    let t = target.index_select(0, &Tensor::from_slice(&tgt_of).to_device(self.device));
+                    l1 = l1 + self.term(&pred, &t) * wn;
+                }
+            }
+        }
         // L1'': q1 at k pixels drawn from softmax(q1) over the action region, towards max q2 there.
         let k = self.l1b_pixels;
         let mut lb = Tensor::zeros([], (Kind::Float, self.device));

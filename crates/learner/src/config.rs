@@ -109,6 +109,13 @@ pub struct AgentConfig {
     pub augment_flip: bool,
     pub augment_translation_std: f32,
     pub failure_target: FailureTarget,
+    /// Weight of L1' at the 8 q1 cells around the grasp's own (q1's resolution: offsets of
+    /// `q1_downsample` heightmap pixels), with the grasp's own target; 0 = off, the paper,
+    /// which trains q1 at the one executed pixel. Why: outcomes are smooth in the action (a
+    /// success stays one in 91–95 % of 1-px moves, stop 13), so each grasp says something of
+    /// its neighbourhood, and early on q1 has few labels. 1: the neighbours together weigh as
+    /// much as the grasp's own cell.
+    pub l1_neighbours: f64,
     pub loss: LossKind,
     /// Dilation radius (pixels) of the action mask the agent draws its pixels from and, with
     /// `boltzmann_region = "mask"`, trains L1'' on; `None`: the simulator's episode rule (4 px,
@@ -138,9 +145,11 @@ pub struct AgentConfig {
     /// third of 10's crops, but has been behind 10 at 150 grasps in every comparison, while a
     /// run at 10 handed to 3 at 150 grasps learnt as 10 does (stop 45); a schedule keeps 10's
     /// first 150 grasps bit for bit and 3's step after them, in one command. Measured to 600
-    /// grasps (stop 46, `fast`, 3 seeds): +0.007 ± 0.016 on 500 test grasps against 10
-    /// throughout, the SGD step 34 % shorter after grasp 150 in f32; empty in every preset,
-    /// whose figures after 150 grasps were measured at 10 throughout.
+    /// grasps (stops 46–47, `fast`, 4 seeds): −0.007 ± 0.018 on 500 test grasps against 10
+    /// throughout (−0.035 ± 0.009 on the runs' own 200), training success +0.055 ± 0.028, the
+    /// SGD step 28 % shorter after grasp 150 in f32; empty in every preset: the test-success
+    /// targets are further off than the time budget, and the presets' figures after 150
+    /// grasps were measured at 10 throughout.
     pub boltzmann_pixels_schedule: Vec<PixelsStep>,
     /// Where L1'' draws its pixels: the whole action region (the original) or only the action
     /// mask (heights above 5 mm dilated by 4 px, the simulator's default mask), where the agent acts.
@@ -314,6 +323,7 @@ impl Default for AgentConfig {
             augment_flip: true,
             augment_translation_std: 4.8,
             failure_target: FailureTarget::CorrectedQ2,
+            l1_neighbours: 0.0,
             loss: LossKind::Huber,
             boltzmann_pixels: 10,
             boltzmann_pixels_schedule: Vec::new(),
@@ -544,6 +554,9 @@ impl LearnerConfig {
         // and gigabytes per grasp, never a useful policy.
         if a.rerank_pixels > 256 {
             return bad(format!("agent.rerank_pixels {} must be at most 256 (0 or 1: the paper's sequential choice)", a.rerank_pixels));
+        }
+        if !(a.l1_neighbours.is_finite() && (0.0..=8.0).contains(&a.l1_neighbours)) {
+            return bad(format!("agent.l1_neighbours {} must be a finite weight in [0, 8] (0: off, the paper)", a.l1_neighbours));
         }
         if let Some(c) = a.finger_clearance.filter(|c| !(c.is_finite() && *c >= 0.0)) {
             return bad(format!("agent.finger_clearance {c} must be a finite number of metres ≥ 0"));

@@ -134,6 +134,61 @@ fn loss_terms_match_hand_computation() {
     assert!((t2.l1 - (mean(&succ) + mean(&fail0))).abs() < 1e-6);
 }
 
+/// `agent.l1_neighbours`: L1' gains, at weight w, the same targets at the 8 q1 cells around
+/// each grasp's (offsets of `q1_downsample` heightmap pixels, so each is a different cell of
+/// q1's half-resolution map), those outside the action region left out, each outcome averaged
+/// on its own as in L1'.
+#[test]
+fn l1_neighbours_add_the_grasps_targets_at_the_surrounding_q1_cells() {
+    let (side, border) = (32, 8);
+    let mut agent = tiny(side, border, 0);
+    let mut cfg = agent.cfg.clone();
+    cfg.q1_downsample = 2;
+    agent.cfg = cfg.clone();
+    let mut batch = four_grasps(side);
+    // At the region's first row and last column: only 3 of its neighbours are inside.
+    batch.push(Sample { heightmap: random_map(side, 9), row: border, col: side - border - 1, angle: 2, reward: 1.0, outcome: None });
+    let mut rng = rand::rngs::StdRng::seed_from_u64(0);
+    let (l1_own, _, _) = hand_losses(&agent, &batch, side, huber);
+    assert!((agent.loss(&batch, &mut rng).unwrap().1.l1 - l1_own).abs() < 1e-6, "off: L1' alone");
+    let w = 0.5;
+    cfg.agent.l1_neighbours = w;
+    agent.cfg = cfg.clone();
+    let (mut succ, mut fail, mut kept) = (vec![], vec![], 0);
+    for s in &batch {
+        let hm = agent.heightmaps(&[s.heightmap.as_slice()]);
+        let q1 = values(&agent.q1_map(&hm).unwrap());
+        let q2 = values(&agent.q2_values(&agent.crops(&hm, &[(0, s.row, s.col)])).unwrap());
+        let target = if s.reward > 0.0 { 1.0 } else { q2.iter().enumerate().filter(|(j, _)| *j != s.angle).map(|(_, v)| *v).fold(0.0, f64::max).clamp(0.0, 1.0) };
+        for dr in [-2i64, 0, 2] {
+            for dc in [-2i64, 0, 2] {
+                let (r, c) = (s.row as i64 + dr, s.col as i64 + dc);
+                let inside = |x: i64| x >= border as i64 && x < (side - border) as i64;
+                if (dr, dc) == (0, 0) || !inside(r) || !inside(c) {
+                    continue;
+                }
+                // Two heightmap pixels apart at downsample 2: never the grasp's own q1 cell.
+                assert_ne!((r / 2, c / 2), (s.row as i64 / 2, s.col as i64 / 2));
+                kept += 1;
+                let v = huber(q1[r as usize * side + c as usize], target);
+                if s.reward > 0.0 { succ.push(v) } else { fail.push(v) }
+            }
+        }
+    }
+    assert_eq!(kept, 4 * 8 + 3, "the edge grasp keeps 3 neighbours");
+    let with = agent.loss(&batch, &mut rng).unwrap().1;
+    let want = l1_own + w * (mean(&succ) + mean(&fail));
+    assert!((with.l1 - want).abs() < 1e-6, "L1' with neighbours {} vs {}", with.l1, want);
+    assert!(with.l1 > l1_own + 1e-3, "the neighbours add to the loss");
+    // Out of range or not a number: refused by name.
+    for bad in [-0.1, 9.0, f64::NAN] {
+        let mut c = LearnerConfig::fast();
+        c.agent.l1_neighbours = bad;
+        let e = c.validate(128).unwrap_err().to_string();
+        assert!(e.contains("agent.l1_neighbours"), "{e}");
+    }
+}
+
 /// The cross-entropy loss: L2 and L1' are binary cross-entropies of the same Q values and
 /// targets, and on a saturated Q its gradient stays finite where Huber's vanishes.
 #[test]
