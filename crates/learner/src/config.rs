@@ -114,7 +114,9 @@ pub struct AgentConfig {
     /// which trains q1 at the one executed pixel. Why: outcomes are smooth in the action (a
     /// success stays one in 91–95 % of 1-px moves, stop 13), so each grasp says something of
     /// its neighbourhood, and early on q1 has few labels. 1: the neighbours together weigh as
-    /// much as the grasp's own cell.
+    /// much as the grasp's own cell. Measured at 1 (stop 47, `fast`, 6 seeds): +0.033 ± 0.060
+    /// on 500 test grasps after 150 grasps, all of it one seed whose run without the switch
+    /// collapsed (−0.024 ± 0.024 over the other five): level, so off in every preset.
     pub l1_neighbours: f64,
     pub loss: LossKind,
     /// Dilation radius (pixels) of the action mask the agent draws its pixels from and, with
