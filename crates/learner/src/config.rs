@@ -606,7 +606,6 @@ impl LearnerConfig {
     }
 }
 
-/// Merges `over` into `base`: tables key by key, recursively; anything else is replaced.
 /// A schedule's steps (`agent.lr_schedule`, `agent.boltzmann_pixels_schedule`) must start at
 /// strictly increasing grasps, so that "the last step with `from <= grasp`" is one step.
 fn steps_in_order(key: &str, froms: impl Iterator<Item = usize>) -> Result<()> {
@@ -620,6 +619,7 @@ fn steps_in_order(key: &str, froms: impl Iterator<Item = usize>) -> Result<()> {
     Ok(())
 }
 
+/// Merges `over` into `base`: tables key by key, recursively; anything else is replaced.
 fn merge(base: &mut toml::Value, over: toml::Value) {
     match (base, over) {
         (toml::Value::Table(b), toml::Value::Table(o)) => {
