@@ -30,10 +30,17 @@ fn plot_err(e: impl std::fmt::Display) -> anyhow::Error {
 /// to a temporary file and renamed, so a crash never leaves a half-written PNG at `path`.
 fn success_chart(path: &Path, title: &str, max_x: f64, draw: impl FnOnce(&mut Chart) -> Result<()>) -> Result<()> {
     register_font();
+    // plotters' own errors name no file, so the two common mistakes are caught here.
+    if path.is_dir() {
+        return Err(anyhow!("curve {}: is a folder; give the path of a .png file", path.display()));
+    }
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty() && !p.is_dir()) {
+        return Err(anyhow!("curve {}: the folder {} does not exist", path.display(), parent.display()));
+    }
     let tmp = path.with_extension("tmp.png");
     {
         let root = BitMapBackend::new(&tmp, (800, 500)).into_drawing_area();
-        root.fill(&WHITE).map_err(plot_err)?;
+        root.fill(&WHITE).map_err(|e| anyhow!("curve {}: {e}", tmp.display()))?;
         let mut chart = ChartBuilder::on(&root)
             .caption(title, ("sans-serif", 22))
             .margin(15)
@@ -60,7 +67,7 @@ fn success_chart(path: &Path, title: &str, max_x: f64, draw: impl FnOnce(&mut Ch
             .map_err(plot_err)?;
         root.present().map_err(plot_err)?;
     }
-    std::fs::rename(&tmp, path)?;
+    std::fs::rename(&tmp, path).map_err(|e| anyhow!("curve {}: {e}", path.display()))?;
     Ok(())
 }
 

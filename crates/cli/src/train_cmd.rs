@@ -301,6 +301,9 @@ pub struct BenchTrainArgs {
 }
 
 pub fn bench_train(args: &BenchTrainArgs, threads: usize) -> Result<()> {
+    if args.grasps == 0 {
+        bail!("bench train: --grasps must be ≥ 1 (the grasps timed after the warm-up)");
+    }
     let mut learner = learner_config(&args.preset, args.learner_config.as_deref())?;
     // Learning from the first grasp, so every timed grasp has its SGD step.
     learner.agent.random_grasps = 0;

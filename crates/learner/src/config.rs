@@ -539,11 +539,63 @@ impl LearnerConfig {
     pub fn validate(&self, heightmap_side: usize) -> Result<()> {
         let bad = |m: String| Err(LearnError::Config(m));
         let a = &self.agent;
-        if !(a.train_tau > 0.0 && a.test_tau > 0.0) || a.train_angle_tau.is_some_and(|t| !(t > 0.0)) {
-            return bad("agent: temperatures must be > 0".into());
+        if !["fast", "lite", "paper"].contains(&self.preset.as_str()) {
+            return bad(format!(
+                "preset {:?} is not one of fast, lite, paper (it names the preset a config starts from: choose it with --preset)",
+                self.preset
+            ));
         }
-        if a.batch == 0 || a.buffer == 0 || !(a.lr > 0.0) || a.q2_lr.is_some_and(|l| !(l > 0.0)) {
-            return bad("agent: batch, buffer, lr and q2_lr must be > 0".into());
+        if !(finite_positive(a.train_tau) && finite_positive(a.test_tau)) || a.train_angle_tau.is_some_and(|t| !finite_positive(t)) {
+            return bad(format!(
+                "agent: the temperatures (train_tau {}, test_tau {}, train_angle_tau {:?}) must be finite numbers > 0",
+                a.train_tau, a.test_tau, a.train_angle_tau
+            ));
+        }
+        if a.batch == 0 || a.buffer == 0 || !finite_positive(a.lr) || a.q2_lr.is_some_and(|l| !finite_positive(l)) {
+            return bad(format!(
+                "agent: batch {} and buffer {} must be ≥ 1, lr {} and q2_lr {:?} finite numbers > 0",
+                a.batch, a.buffer, a.lr, a.q2_lr
+            ));
+        }
+        if !(a.weight_decay.is_finite() && a.weight_decay >= 0.0) || !finite_positive(a.grad_clamp) {
+            return bad(format!(
+                "agent: weight_decay {} must be a finite number ≥ 0 and grad_clamp {} a finite number > 0",
+                a.weight_decay, a.grad_clamp
+            ));
+        }
+        if let Exploration::EpsilonGreedy { start, end, over } = a.exploration {
+            if ![start, end].iter().all(|e| (0.0..=1.0).contains(e)) || over == 0 {
+                return bad(format!(
+                    "agent.exploration: epsilon_greedy's start {start} and end {end} must be in [0, 1] and over {over} ≥ 1 grasp"
+                ));
+            }
+        }
+        // Translations are in pixels; past a tenth of the view most shifted copies would move
+        // the grasp out of the action region (and be redrawn).
+        if !(a.augment_translation_std.is_finite() && (0.0..=heightmap_side as f32 / 10.0).contains(&a.augment_translation_std)) {
+            return bad(format!(
+                "agent.augment_translation_std {} must be a finite number of pixels in [0, {}] (a tenth of the heightmap)",
+                a.augment_translation_std,
+                heightmap_side as f32 / 10.0
+            ));
+        }
+        // Each of the batch × k pixels of L1'' costs q2 one crop per SGD step: past a few
+        // hundred that is seconds and gigabytes per step (an allocation failure at 100,000).
+        for (key, k) in std::iter::once(("agent.boltzmann_pixels".to_string(), a.boltzmann_pixels)).chain(
+            a.boltzmann_pixels_schedule.iter().enumerate().map(|(i, s)| (format!("agent.boltzmann_pixels_schedule[{i}].pixels"), s.pixels)),
+        ) {
+            if k > 256 {
+                return bad(format!("{key} {k} must be at most 256 (the paper: 10; 0: no L1'')"));
+            }
+        }
+        if let Some(d) = a.mask_dilation.filter(|&d| d > sim::MAX_MASK_DILATION) {
+            return bad(format!("agent.mask_dilation {d} must be at most {} px (the paper: 4)", sim::MAX_MASK_DILATION));
+        }
+        if !finite_positive(self.input_scale) || !(self.head_init_scale.is_finite() && self.head_init_scale >= 0.0) {
+            return bad(format!(
+                "input_scale {} must be a finite number > 0 and head_init_scale {} a finite number ≥ 0",
+                self.input_scale, self.head_init_scale
+            ));
         }
         for (i, s) in a.lr_schedule.iter().enumerate() {
             if !(s.lr > 0.0 && s.lr.is_finite()) {
@@ -602,8 +654,15 @@ impl LearnerConfig {
         if self.train.eval_every == 0 || self.train.checkpoint_every == 0 {
             return bad("train: eval_every and checkpoint_every must be ≥ 1".into());
         }
+        if self.train.eval_grasps == 0 {
+            return bad("train.eval_grasps 0 (--eval-grasps) must be ≥ 1: every evaluation point is a test success over that many grasps".into());
+        }
         Ok(())
     }
+}
+
+fn finite_positive(x: f64) -> bool {
+    x.is_finite() && x > 0.0
 }
 
 /// A schedule's steps (`agent.lr_schedule`, `agent.boltzmann_pixels_schedule`) must start at

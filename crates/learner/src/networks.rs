@@ -435,8 +435,11 @@ impl Q2Net {
         }
         let pools = f.len() - 1;
         let div = 1usize << pools;
-        if cfg.crop % div != 0 || cfg.crop / div == 0 || cfg.primitives == 0 {
+        if cfg.crop % div != 0 || cfg.crop / div == 0 {
             return Err(bad(format!("crop {} must be a positive multiple of {div}", cfg.crop)));
+        }
+        if cfg.primitives == 0 {
+            return Err(bad("primitives must be ≥ 1 (one Q-map per gripper primitive)".into()));
         }
         let g = Group::cyclic(cfg.rotations)?;
         let vs = nn::VarStore::new(device);

@@ -178,6 +178,15 @@ pub fn checkpoint_grasps(run: &Path) -> Result<usize> {
     Ok(read_state(&checkpoint_dir(run))?.grasps_done)
 }
 
+/// Non-empty lines of a file (0 where it does not exist).
+fn count_lines(path: &Path) -> Result<usize> {
+    if !path.exists() {
+        return Ok(0);
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| run_err(path, e))?;
+    Ok(text.lines().filter(|l| !l.trim().is_empty()).count())
+}
+
 /// Keeps the first `keep` lines of a file (used on resume to drop lines after the checkpoint).
 fn truncate_lines(path: &Path, keep: usize) -> Result<()> {
     if !path.exists() {
@@ -222,16 +231,37 @@ impl Trainer {
         let cfg = RunConfig::from_toml(&text).map_err(|e| run_err(&cfg_path, e))?;
         let ck = checkpoint_dir(run);
         if !ck.join("state.json").exists() {
-            // Killed before the first checkpoint: start over from the beginning.
-            truncate_lines(&run.join("grasps.jsonl"), 0)?;
-            truncate_lines(&run.join("metrics.jsonl"), 0)?;
+            // A checkpoint is swapped in whole (see `checkpoint`), so a folder of weights
+            // without its counters was damaged after it was written: starting over would
+            // overwrite the logs and models of everything it held.
+            for dir in [run.join("checkpoint"), run.join("checkpoint.old")] {
+                if dir.is_dir() && std::fs::read_dir(&dir).map_err(|e| run_err(&dir, e))?.next().is_some() {
+                    return Err(run_err(&dir, "holds checkpoint files but no state.json: the checkpoint is damaged; refusing to start the run over"));
+                }
+            }
+            // Killed before the first checkpoint: start over from the beginning. Built
+            // first, so a run that cannot be built (its objects folder moved, say) keeps its logs.
             tch::manual_seed(cfg.learner.train.seed as i64);
             let mut fresh = Self::build(run, cfg, device)?;
+            truncate_lines(&run.join("grasps.jsonl"), 0)?;
+            truncate_lines(&run.join("metrics.jsonl"), 0)?;
             fresh.start_episode()?;
             return Ok(fresh);
         }
         let mut t = Self::build(run, cfg, device)?;
         t.state = read_state(&ck)?;
+        // Every grasp is logged before the checkpoint that counts it is written.
+        let log = run.join("grasps.jsonl");
+        let logged = count_lines(&log)?;
+        if logged < t.state.grasps_done {
+            return Err(run_err(
+                &log,
+                format!(
+                    "holds {logged} grasps but the checkpoint counts {}: the log was cut, or the checkpoint is another run's; refusing to resume",
+                    t.state.grasps_done
+                ),
+            ));
+        }
         t.agent.q1.load(&ck.join("q1.safetensors"))?;
         t.agent.q2.load(&ck.join("q2.safetensors"))?;
         t.agent.opt1.load(&ck.join("opt1.safetensors"))?;

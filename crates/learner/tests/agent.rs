@@ -1173,3 +1173,37 @@ fn init_gain_rescales_every_filter_draw() {
     let err = seeded_agent(11, &cfg, 32, 4).err().expect("gain 0 accepted").to_string();
     assert!(err.contains("init_gain"), "{err}");
 }
+
+/// Numbers a bad-input audit (stop 48) found accepted, running silently with no meaning, or
+/// failing late (a NaN loss, an allocation abort, libtorch's own exception text): each is
+/// refused by `validate`, with its key in the message, before any network is built.
+#[test]
+fn bad_numbers_in_a_learner_config_are_refused_by_name() {
+    use learner::config::{Exploration, PixelsStep};
+    let cases: Vec<(&str, Box<dyn Fn(&mut LearnerConfig)>)> = vec![
+        ("preset", Box::new(|c| c.preset = "nonsense".into())),
+        ("train_tau", Box::new(|c| c.agent.train_tau = f64::INFINITY)),
+        ("test_tau", Box::new(|c| c.agent.test_tau = f64::NAN)),
+        ("lr inf", Box::new(|c| c.agent.lr = f64::INFINITY)),
+        ("weight_decay -1", Box::new(|c| c.agent.weight_decay = -1.0)),
+        ("grad_clamp NaN", Box::new(|c| c.agent.grad_clamp = f64::NAN)),
+        ("epsilon_greedy", Box::new(|c| c.agent.exploration = Exploration::EpsilonGreedy { start: f64::NAN, end: 2.0, over: 0 })),
+        ("augment_translation_std", Box::new(|c| c.agent.augment_translation_std = f32::NAN)),
+        ("augment_translation_std", Box::new(|c| c.agent.augment_translation_std = 1e30)),
+        ("agent.boltzmann_pixels 100000", Box::new(|c| c.agent.boltzmann_pixels = 100_000)),
+        ("boltzmann_pixels_schedule[0].pixels", Box::new(|c| c.agent.boltzmann_pixels_schedule = vec![PixelsStep { from: 10, pixels: 100_000 }])),
+        ("agent.mask_dilation", Box::new(|c| c.agent.mask_dilation = Some(100_000))),
+        ("input_scale NaN", Box::new(|c| c.input_scale = f64::NAN)),
+        ("head_init_scale NaN", Box::new(|c| c.head_init_scale = f64::NAN)),
+        ("eval_grasps 0", Box::new(|c| c.train.eval_grasps = 0)),
+    ];
+    for (key, set) in cases {
+        let mut c = LearnerConfig::fast();
+        set(&mut c);
+        let e = c.validate(128).err().unwrap_or_else(|| panic!("a bad {key} was accepted")).to_string();
+        assert!(e.contains(key), "the error for a bad {key} must name it: {e}");
+    }
+    for name in ["fast", "lite", "paper"] {
+        LearnerConfig::preset(name).unwrap().validate(128).unwrap();
+    }
+}

@@ -96,9 +96,68 @@ fn damaged_checkpoints_are_refused_by_name() {
     let e = Trainer::resume(&run, Device::Cpu).err().unwrap().to_string();
     assert!(e.contains("q1.safetensors"), "{e}");
     std::fs::write(&q1, &bytes).unwrap();
+    let saved_state = std::fs::read(run.join("checkpoint/state.json")).unwrap();
     std::fs::write(run.join("checkpoint/state.json"), "{ not json").unwrap();
     let e = Trainer::resume(&run, Device::Cpu).err().unwrap().to_string();
     assert!(e.contains("state.json") && e.contains("corrupt"), "{e}");
+    // Counters that claim more grasps than the log holds belong to no state of this run.
+    let state = run.join("checkpoint/state.json");
+    let mut counters: serde_json::Value = serde_json::from_slice(&saved_state).unwrap();
+    counters["grasps_done"] = serde_json::json!(999);
+    std::fs::write(&state, counters.to_string()).unwrap();
+    let e = Trainer::resume(&run, Device::Cpu).err().unwrap().to_string();
+    assert!(e.contains("grasps.jsonl") && e.contains("holds 4 grasps but the checkpoint counts 999"), "{e}");
+    // A checkpoint without its counters is refused, and nothing of the run is touched: before
+    // stop 48 it restarted the run from grasp 0 over its logs and models.
+    std::fs::remove_file(&state).unwrap();
+    let before = folder_bytes(&run);
+    let e = Trainer::resume(&run, Device::Cpu).err().unwrap().to_string();
+    assert!(e.contains("no state.json") && e.contains("refusing to start the run over"), "{e}");
+    assert_eq!(folder_bytes(&run), before, "a refused resume changed the run");
+    let _ = std::fs::remove_dir_all(&run);
+}
+
+/// Every file under `d` (relative path and contents), sorted.
+fn folder_bytes(d: &std::path::Path) -> Vec<(std::path::PathBuf, Vec<u8>)> {
+    let mut out = vec![];
+    let mut todo = vec![d.to_path_buf()];
+    while let Some(p) = todo.pop() {
+        for e in std::fs::read_dir(&p).unwrap() {
+            let e = e.unwrap().path();
+            if e.is_dir() {
+                todo.push(e);
+            } else {
+                out.push((e.strip_prefix(d).unwrap().to_path_buf(), std::fs::read(&e).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+/// A run killed before its first checkpoint starts over on resume, but only once it is built:
+/// one that cannot be built (its objects folder gone) keeps its logs as they were.
+#[test]
+fn a_resume_that_cannot_start_over_keeps_the_logs() {
+    let run = dir("start-over");
+    let mut t = Trainer::create(&run, tiny_run(3), Device::Cpu).unwrap();
+    for _ in 0..2 {
+        t.step().unwrap();
+    }
+    drop(t); // no checkpoint yet
+    assert_eq!(lines(&run.join("grasps.jsonl")), 2);
+    let cfg = run.join("config.toml");
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    let gone = run.join("no-such-objects");
+    std::fs::write(&cfg, text.replace("source = \"procedural\"", &format!("source = {{ mesh_dir = {:?} }}", gone.display().to_string()))).unwrap();
+    let before = folder_bytes(&run);
+    let e = Trainer::resume(&run, Device::Cpu).err().unwrap().to_string();
+    assert!(e.contains("no-such-objects"), "{e}");
+    assert_eq!(folder_bytes(&run), before, "a failed start-over changed the run");
+    std::fs::write(&cfg, text).unwrap();
+    let r = Trainer::resume(&run, Device::Cpu).unwrap();
+    assert_eq!(r.grasps_done(), 0);
+    assert_eq!(lines(&run.join("grasps.jsonl")), 0, "the start-over cuts the log");
     let _ = std::fs::remove_dir_all(&run);
 }
 

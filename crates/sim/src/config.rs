@@ -297,51 +297,159 @@ impl SimConfig {
     }
 
     /// Rejects values that would make the simulation meaningless, naming the field.
+    /// Refuses any value that would make the simulation meaningless, hang or exhaust memory,
+    /// naming the key. Why so many bounds: every number here comes from a user's TOML file,
+    /// and a NaN drop height, an infinite noise level or a 100,000-px mask disk otherwise
+    /// surfaces as a panic deep in the physics, an endless reset loop or an allocation abort
+    /// (a bad-input audit at stop 48 found each of these). The ranges are generous: a
+    /// factor of ten or more around every value the paper, the presets or docs/experiments.md use.
     pub fn validate(&self) -> Result<()> {
-        let bad = |m: &str| Err(SimError::Config(m.to_string()));
+        let bad = |m: String| Err(SimError::Config(m));
         let v = &self.view;
-        if !(v.size > 0.0 && v.size.is_finite()) || v.pixels < 8 || 2 * v.action_border >= v.pixels {
-            return bad("view: size must be > 0, pixels ≥ 8 and the action border less than half the pixels");
+        finite_in("view.center[0]", v.center[0], -100.0, 100.0)?;
+        finite_in("view.center[1]", v.center[1], -100.0, 100.0)?;
+        positive_up_to("view.size", v.size, 10.0)?;
+        if !(16..=1024).contains(&v.pixels) || 2 * v.action_border >= v.pixels {
+            return bad(format!(
+                "view: pixels {} must be in 16..=1024 and the action border {} less than half of them",
+                v.pixels, v.action_border
+            ));
         }
         let p = &self.physics;
-        if !(p.rate_hz >= 30.0 && p.rate_hz <= 10_000.0) || p.solver_iterations == 0 {
-            return bad("physics: rate_hz must be in [30, 10000] and solver_iterations ≥ 1");
+        if !(p.rate_hz >= 30.0 && p.rate_hz <= 10_000.0) || !(1..=1000).contains(&p.solver_iterations) {
+            return bad(format!(
+                "physics: rate_hz {} must be in [30, 10000] and solver_iterations {} in 1..=1000",
+                p.rate_hz, p.solver_iterations
+            ));
         }
-        if !(self.tray.floor_size > 0.0 && self.tray.floor_size <= v.size) {
-            return bad("tray.floor_size must be in (0, view.size]");
+        positive_up_to("physics.length_unit", p.length_unit, 100.0)?;
+        positive_up_to("physics.contact_hz", p.contact_hz, 100_000.0)?;
+        finite_in("physics.angular_damping", p.angular_damping, 0.0, 1000.0)?;
+        finite_in("physics.linear_damping", p.linear_damping, 0.0, 1000.0)?;
+        positive_up_to("physics.settle_speed", p.settle_speed, 100.0)?;
+        finite_in("physics.settle_hold_s", p.settle_hold_s, 0.0, 60.0)?;
+        positive_up_to("physics.settle_max_reset_s", p.settle_max_reset_s, 600.0)?;
+        positive_up_to("physics.settle_max_attempt_s", p.settle_max_attempt_s, 600.0)?;
+        let t = &self.tray;
+        if !(t.floor_size > 0.0 && t.floor_size <= v.size) {
+            return bad(format!("tray.floor_size {} must be in (0, view.size = {}]", t.floor_size, v.size));
         }
-        if !(self.tray.wall_angle_deg > 10.0 && self.tray.wall_angle_deg <= 90.0) {
-            return bad("tray.wall_angle_deg must be in (10, 90]");
+        if !(t.wall_angle_deg > 10.0 && t.wall_angle_deg <= 90.0) {
+            return bad(format!("tray.wall_angle_deg {} must be in (10, 90]", t.wall_angle_deg));
         }
-        if self.objects.count == 0 || self.objects.count > 200 {
-            return bad("objects.count must be in 1..=200");
+        positive_up_to("tray.wall_height", t.wall_height, 10.0)?;
+        finite_in("tray.floor_friction", t.floor_friction, 0.0, 100.0)?;
+        finite_in("tray.wall_friction", t.wall_friction, 0.0, 100.0)?;
+        colour("tray.color", &t.color)?;
+        let o = &self.objects;
+        if o.count == 0 || o.count > 200 {
+            return bad(format!("objects.count {} must be in 1..=200", o.count));
         }
-        let [lo, hi] = self.objects.color_range;
+        let [lo, hi] = o.color_range;
         if !(0.0 <= lo && lo <= hi && hi <= 1.0) {
-            return bad("objects.color_range must satisfy 0 ≤ lo ≤ hi ≤ 1");
+            return bad(format!("objects.color_range [{lo}, {hi}] must satisfy 0 ≤ lo ≤ hi ≤ 1"));
         }
-        if !(self.objects.mesh_mass > 0.0 && self.objects.procedural_density > 0.0) {
-            return bad("objects.mesh_mass and objects.procedural_density must be > 0");
+        positive_up_to("objects.mesh_mass", o.mesh_mass, 1000.0)?;
+        positive_up_to("objects.procedural_density", o.procedural_density, 100_000.0)?;
+        finite_in("objects.friction", o.friction, 0.0, 100.0)?;
+        if !(1..=256).contains(&o.max_mesh_parts) || !(4..=4096).contains(&o.max_part_vertices) {
+            return bad(format!(
+                "objects: max_mesh_parts {} must be in 1..=256 and max_part_vertices {} in 4..=4096",
+                o.max_mesh_parts, o.max_part_vertices
+            ));
         }
+        let d = &self.drop;
+        positive_up_to("drop.height", d.height, 10.0)?;
+        finite_in("drop.xy_range", d.xy_range, 0.0, v.size)?;
+        finite_in("drop.interval_s", d.interval_s, 0.0, 10.0)?;
         let g = &self.gripper;
-        if !(g.max_opening > 0.01 && g.finger_force > 0.0 && g.close_speed > 0.0) {
-            return bad("gripper: max_opening > 1 cm, finger_force > 0 and close_speed > 0 are required");
+        if !(g.max_opening > 0.01 && g.max_opening <= 1.0) {
+            return bad(format!("gripper.max_opening {} must be in (0.01, 1] m", g.max_opening));
         }
+        for (i, s) in g.finger_size.iter().enumerate() {
+            positive_up_to(&format!("gripper.finger_size[{i}]"), *s, 1.0)?;
+        }
+        positive_up_to("gripper.finger_mass", g.finger_mass, 100.0)?;
+        finite_in("gripper.finger_friction", g.finger_friction, 0.0, 100.0)?;
+        positive_up_to("gripper.finger_force", g.finger_force, 10_000.0)?;
+        positive_up_to("gripper.close_speed", g.close_speed, 100.0)?;
+        positive_up_to("gripper.approach_height", g.approach_height, 10.0)?;
+        positive_up_to("gripper.descend_speed", g.descend_speed, 100.0)?;
+        positive_up_to("gripper.descend_slow_speed", g.descend_slow_speed, 100.0)?;
+        finite_in("gripper.slow_zone", g.slow_zone, 0.0, 10.0)?;
         if !(g.push_force > 0.0 && g.push_force <= 1000.0) {
-            return bad("gripper.push_force must be in (0, 1000] N");
+            return bad(format!("gripper.push_force {} must be in (0, 1000] N", g.push_force));
         }
+        positive_up_to("gripper.lift_height", g.lift_height, 10.0)?;
+        positive_up_to("gripper.lift_speed", g.lift_speed, 100.0)?;
+        finite_in("gripper.hold_s", g.hold_s, 0.0, 60.0)?;
+        positive_up_to("gripper.success_rise", g.success_rise, 10.0)?;
+        let (offset, min) = match g.z_rule {
+            ZRule::Patch { half, offset, min } => {
+                if half > 32 {
+                    return bad(format!("gripper.z_rule: the patch's half {half} must be at most 32 px"));
+                }
+                (offset, min)
+            }
+            ZRule::Strip { length, width, offset, min } => {
+                if !(1..=v.pixels).contains(&length) || !(1..=v.pixels).contains(&width) {
+                    return bad(format!(
+                        "gripper.z_rule: the strip's length {length} and width {width} must be in 1..={} px (view.pixels)",
+                        v.pixels
+                    ));
+                }
+                (offset, min)
+            }
+        };
+        finite_in("gripper.z_rule.offset", offset, -1.0, 1.0)?;
+        finite_in("gripper.z_rule.min", min, 0.0, 1.0)?;
         if !(0.0..=0.05).contains(&g.pad_torsion_radius) {
-            return bad("gripper.pad_torsion_radius must be in [0, 0.05] m (0 turns it off)");
+            return bad(format!("gripper.pad_torsion_radius {} must be in [0, 0.05] m (0 turns it off)", g.pad_torsion_radius));
         }
-        if g.finger_size.iter().any(|s| !(*s > 0.0)) {
-            return bad("gripper.finger_size entries must be > 0");
+        let c = &self.camera;
+        if !(0.0..1.0).contains(&c.dropout) {
+            return bad(format!("camera.dropout {} must be in [0, 1)", c.dropout));
         }
-        if !(0.0..1.0).contains(&self.camera.dropout) || !(self.camera.noise_std >= 0.0) {
-            return bad("camera: dropout must be in [0, 1) and noise_std ≥ 0");
+        finite_in("camera.noise_std", c.noise_std, 0.0, 1.0)?;
+        let e = &self.episode;
+        if !(1..=100_000).contains(&e.max_attempts) {
+            return bad(format!("episode.max_attempts {} must be in 1..=100000", e.max_attempts));
         }
-        if self.episode.max_attempts == 0 {
-            return bad("episode.max_attempts must be ≥ 1");
+        finite_in("episode.mask_threshold", e.mask_threshold, 0.0, 10.0)?;
+        if e.mask_dilation > MAX_MASK_DILATION {
+            return bad(format!("episode.mask_dilation {} must be at most {MAX_MASK_DILATION} px", e.mask_dilation));
+        }
+        if let Some(r) = e.collision_reward {
+            finite_in("episode.collision_reward", r, 0.0, 1.0)?;
         }
         Ok(())
     }
+}
+
+/// The largest mask dilation radius accepted (pixels): the paper's is 4, and a disk past this
+/// covers most of a 128-px view while its (2r+1)² kernel grows without use.
+pub const MAX_MASK_DILATION: usize = 32;
+
+/// `value` must be a finite number in [lo, hi].
+fn finite_in(key: &str, value: f32, lo: f32, hi: f32) -> Result<()> {
+    if value.is_finite() && (lo..=hi).contains(&value) {
+        return Ok(());
+    }
+    Err(SimError::Config(format!("{key} = {value} must be a finite number in [{lo}, {hi}]")))
+}
+
+/// `value` must be a finite number in (0, hi].
+fn positive_up_to(key: &str, value: f32, hi: f32) -> Result<()> {
+    if value.is_finite() && value > 0.0 && value <= hi {
+        return Ok(());
+    }
+    Err(SimError::Config(format!("{key} = {value} must be a finite number in (0, {hi}]")))
+}
+
+/// An RGB colour: three channels in [0, 1].
+fn colour(key: &str, rgb: &[f32; 3]) -> Result<()> {
+    for (i, c) in rgb.iter().enumerate() {
+        finite_in(&format!("{key}[{i}]"), *c, 0.0, 1.0)?;
+    }
+    Ok(())
 }

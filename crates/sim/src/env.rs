@@ -199,12 +199,16 @@ impl BinPickingEnv {
             if !pose.is_finite() {
                 return Err(SimError::Config(format!("object {i} has a non-finite pose")));
             }
+            if let Some(m) = mass.filter(|m| !(m.is_finite() && *m > 0.0)) {
+                return Err(SimError::Config(format!("object {i} has a mass of {m} kg; it must be a finite number > 0")));
+            }
             self.scene.add_object(shape, *pose, *color, i as u16 + 1, *mass);
         }
-        self.finish_reset(t0)
+        self.finish_reset(t0, seed)
     }
 
-    fn finish_reset(&mut self, t0: Instant) -> Result<ResetInfo> {
+    fn finish_reset(&mut self, t0: Instant, seed: u64) -> Result<ResetInfo> {
+        let dropped = self.scene.objects.len();
         let settle_max = self.config.physics.settle_max_reset_s;
         let (_, settled) = self.scene.settle(settle_max);
         let mut removed = 0;
@@ -216,6 +220,12 @@ impl BinPickingEnv {
         self.attempts = 0;
         self.done = if self.scene.objects.is_empty() { Some(DoneReason::TrayEmpty) } else { None };
         self.refresh_observation();
+        // An object leaves the view by coming to rest high on a sloping wall beyond its edge
+        // (the walls are half-spaces) or through a non-finite state; all of them at once means
+        // a broken drop or a physics blow-up, and the episode would be over before it began.
+        if self.scene.objects.is_empty() {
+            return Err(SimError::EmptyReset { seed, dropped });
+        }
         Ok(ResetInfo {
             objects: self.scene.objects.len(),
             removed_outside: removed,
@@ -285,7 +295,7 @@ impl GraspEnv for BinPickingEnv {
                 self.scene.step();
             }
         }
-        self.finish_reset(t0)
+        self.finish_reset(t0, seed)
     }
 
     fn observe(&self) -> &Observation {

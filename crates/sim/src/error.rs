@@ -15,6 +15,12 @@ pub enum SimError {
     Action(String),
     #[error("the episode is over (call reset first)")]
     EpisodeOver,
+    /// Every dropped object left the tray while the scene settled: an episode without objects
+    /// would end at once and a caller that resets until it gets one would never stop.
+    #[error("reset (seed {seed}): none of the {dropped} dropped objects stayed in the tray (check drop.height, drop.xy_range and the tray's size)")]
+    EmptyReset { seed: u64, dropped: usize },
+    #[error("no progress: {0}")]
+    Stalled(String),
     #[error("physics became invalid: {0}")]
     Physics(String),
 }

@@ -123,6 +123,9 @@ pub fn median(v: &[f64]) -> f64 {
     if s.len() % 2 == 1 { s[m] } else { 0.5 * (s[m - 1] + s[m]) }
 }
 
+/// Fresh scenes in a row without a single attempt after which `run_heuristic` gives up.
+const MAX_FRUITLESS_RESETS: usize = 20;
+
 /// Runs the heuristic for `attempts` grasps, starting a new episode (seed, seed+1, …) whenever
 /// one ends or the heuristic finds no candidate.
 pub fn run_heuristic(
@@ -139,8 +142,18 @@ pub fn run_heuristic(
     let mut per: std::collections::BTreeMap<String, (usize, usize)> = Default::default();
     let mut episode = seed;
     let mut need_reset = true;
+    // Scenes started since the last attempt: a config under which the heuristic finds no
+    // candidate in any scene would otherwise reset forever.
+    let mut fruitless_resets = 0;
     while run.attempts < attempts {
         if need_reset || env.done().is_some() {
+            if fruitless_resets == MAX_FRUITLESS_RESETS {
+                return Err(crate::error::SimError::Stalled(format!(
+                    "the heuristic found no grasp candidate in {MAX_FRUITLESS_RESETS} fresh scenes in a row (seeds {}..{episode}): check the view, the gripper and the objects",
+                    episode - MAX_FRUITLESS_RESETS as u64
+                )));
+            }
+            fruitless_resets += 1;
             let c0 = process_cpu_seconds();
             let info = env.reset(episode)?;
             run.reset_cpu_ms.push((process_cpu_seconds() - c0) * 1e3);
@@ -163,6 +176,7 @@ pub fn run_heuristic(
         let id = *env.observe().ids.get(action.row.round() as usize, action.col.round() as usize);
         let target = env.scene().objects.iter().find(|o| o.id == id).map_or("(background)".to_string(), |o| o.name.clone());
         let out = env.step(action)?;
+        fruitless_resets = 0;
         run.attempt_cpu_ms.push((process_cpu_seconds() - c0) * 1e3);
         run.attempt_wall_ms.push(t0.elapsed().as_secs_f64() * 1e3);
         run.attempts += 1;

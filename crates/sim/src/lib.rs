@@ -21,7 +21,7 @@ pub mod render;
 pub mod scene;
 pub mod shape;
 
-pub use config::SimConfig;
+pub use config::{SimConfig, MAX_MASK_DILATION};
 pub use env::{BinPickingEnv, DoneReason, GraspAction, GraspEnv, Observation, ResetInfo, StepOutcome};
 pub use error::{Result, SimError};
 pub use grid::{Grid, View};

@@ -151,6 +151,52 @@ fn invalid_configs_are_refused_by_name() {
     let mut c = SimConfig::default();
     c.gripper.pad_torsion_radius = f32::NAN;
     assert!(BinPickingEnv::new(c).err().unwrap().to_string().contains("pad_torsion_radius"));
+    // The values a bad-input audit (stop 48) found panicking, hanging or exhausting memory
+    // before validation refused them, each refused by its key before any physics runs.
+    use sim::config::ZRule;
+    let cases: Vec<(&str, Box<dyn Fn(&mut SimConfig)>)> = vec![
+        ("camera.noise_std", Box::new(|c| c.camera.noise_std = f32::INFINITY)),
+        ("z_rule", Box::new(|c| c.gripper.z_rule = ZRule::Strip { length: 0, width: 0, offset: 0.03, min: 0.0 })),
+        ("z_rule", Box::new(|c| c.gripper.z_rule = ZRule::Patch { half: 100_000, offset: 0.03, min: 0.004 })),
+        ("z_rule.offset", Box::new(|c| c.gripper.z_rule = ZRule::Patch { half: 2, offset: f32::NAN, min: 0.004 })),
+        ("episode.mask_dilation", Box::new(|c| c.episode.mask_dilation = 100_000)),
+        ("view: pixels", Box::new(|c| c.view.pixels = 100_000)),
+        ("view: pixels", Box::new(|c| c.view.pixels = 9)),
+        ("drop.height", Box::new(|c| c.drop.height = f32::NAN)),
+        ("drop.xy_range", Box::new(|c| c.drop.xy_range = -0.01)),
+        ("drop.interval_s", Box::new(|c| c.drop.interval_s = 1e9)),
+        ("gripper.finger_size[0]", Box::new(|c| c.gripper.finger_size[0] = f32::INFINITY)),
+        ("physics.length_unit", Box::new(|c| c.physics.length_unit = 0.0)),
+        ("physics.settle_speed", Box::new(|c| c.physics.settle_speed = f32::NAN)),
+        ("objects.mesh_mass", Box::new(|c| c.objects.mesh_mass = f32::INFINITY)),
+        ("objects: max_mesh_parts", Box::new(|c| c.objects.max_mesh_parts = 0)),
+        ("tray.color[0]", Box::new(|c| c.tray.color = [f32::NAN, 2.0, -1.0])),
+        ("episode.collision_reward", Box::new(|c| c.episode.collision_reward = Some(f32::NAN))),
+        ("view.center[0]", Box::new(|c| c.view.center[0] = f32::INFINITY)),
+    ];
+    for (key, set) in cases {
+        let mut c = SimConfig::default();
+        set(&mut c);
+        let e = BinPickingEnv::new(c).err().unwrap_or_else(|| panic!("a bad {key} was accepted")).to_string();
+        assert!(e.contains(key), "the error for a bad {key} must name it: {e}");
+    }
+}
+
+/// Scripted scenes are checked like configs: a non-finite pose or a mass that is not a finite
+/// number > 0 is refused by the object's index, before rapier is handed a body it cannot
+/// integrate.
+#[test]
+fn scripted_objects_with_bad_poses_or_masses_are_refused() {
+    let mut env = BinPickingEnv::new(SimConfig::default()).unwrap();
+    let at = Pose::from_translation(Vector::new(0.0, 0.0, 0.02));
+    let cube = box_shape(0.03, 0.03, 0.03);
+    for mass in [f32::NAN, 0.0, -1.0, f32::INFINITY] {
+        let e = env.reset_with_objects(11, &[(cube.clone(), at, GREY, Some(0.1)), (cube.clone(), at, GREY, Some(mass))]).unwrap_err().to_string();
+        assert!(e.contains("object 1") && e.contains("mass"), "mass {mass}: {e}");
+    }
+    let e = env.reset_with_objects(11, &[(cube.clone(), Pose::from_translation(Vector::new(f32::NAN, 0.0, 0.02)), GREY, None)]).unwrap_err().to_string();
+    assert!(e.contains("object 0") && e.contains("non-finite pose"), "{e}");
+    env.reset_with_objects(11, &[(cube, at, GREY, Some(0.1))]).unwrap();
 }
 
 /// A finger that lands on top of a block resting on the floor cannot push it down: the
@@ -211,4 +257,17 @@ fn pad_torsion_holds_an_object_grasped_off_its_centre_of_mass() {
     let free = lollipop_turn(0.0);
     let turn = free.turn_while_held.unwrap_or(f32::INFINITY);
     assert!(turn > 0.5, "without pad torsion the lollipop turned only {turn} rad: {free:?}");
+}
+
+/// A heuristic that finds no candidate in any scene stops with an error after a bounded number
+/// of fresh scenes instead of resetting forever.
+#[test]
+fn a_heuristic_without_candidates_stops_with_an_error() {
+    let mut c = SimConfig::default();
+    c.objects.count = 2;
+    let mut env = BinPickingEnv::new(c).unwrap();
+    let blind = sim::Heuristic { min_pixels: usize::MAX, ..Default::default() };
+    let e = sim::heuristic::run_heuristic(&mut env, &blind, 3, 5).unwrap_err();
+    assert!(matches!(e, sim::SimError::Stalled(_)), "{e}");
+    assert!(e.to_string().contains("no grasp candidate in 20 fresh scenes in a row (seeds 5..25)"), "{e}");
 }
