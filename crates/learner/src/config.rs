@@ -570,13 +570,11 @@ impl LearnerConfig {
                 ));
             }
         }
-        // Translations are in pixels; past a tenth of the view most shifted copies would move
-        // the grasp out of the action region (and be redrawn).
-        if !(a.augment_translation_std.is_finite() && (0.0..=heightmap_side as f32 / 10.0).contains(&a.augment_translation_std)) {
+        // Translations are in heightmap pixels: a spread wider than the image has no meaning.
+        if !(a.augment_translation_std.is_finite() && (0.0..=heightmap_side as f32).contains(&a.augment_translation_std)) {
             return bad(format!(
-                "agent.augment_translation_std {} must be a finite number of pixels in [0, {}] (a tenth of the heightmap)",
-                a.augment_translation_std,
-                heightmap_side as f32 / 10.0
+                "agent.augment_translation_std {} must be a finite number of pixels in [0, {heightmap_side}] (the heightmap's side)",
+                a.augment_translation_std
             ));
         }
         // Each of the batch × k pixels of L1'' costs q2 one crop per SGD step: past a few
