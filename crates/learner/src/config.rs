@@ -449,6 +449,11 @@ impl LearnerConfig {
     /// measurement (docs/experiments.md, "Medium networks") to approach the paper's sample
     /// efficiency at a fraction of the compute.
     pub fn fast() -> Self {
+        // bf16 convolutions where the CPU has them natively (AMX, or AVX-512 BF16 since
+        // stop 35): the same learning at a fraction of the SGD time (docs/experiments.md,
+        // "bf16 convolutions and two SGD steps per grasp" and stop 35); elsewhere f32. A run
+        // records the choice in its config.toml, so it resumes and evaluates the same way.
+        let precision = if Precision::cpu_has_native_bf16() { Precision::Bf16 } else { Precision::F32 };
         LearnerConfig {
             preset: "fast".into(),
             // Half the paper's fields in both networks (q1 [8, 16, 32, 64] with the paper's
@@ -469,11 +474,7 @@ impl LearnerConfig {
             // (saturated sigmoids, tiny gradients, failure targets near 1).
             head_init_scale: 0.0,
             init_gain: 2.0,
-            // bf16 convolutions where the CPU has them natively (AMX, or AVX-512 BF16 since
-            // stop 35): the same learning at a fraction of the SGD time (docs/experiments.md,
-            // "bf16 convolutions and two SGD steps per grasp" and stop 35); elsewhere f32. A run
-            // records the choice in its config.toml, so it resumes and evaluates the same way.
-            precision: if Precision::cpu_has_native_bf16() { Precision::Bf16 } else { Precision::F32 },
+            precision,
             // Adam moves every parameter by about lr per step, so a smaller network changes its
             // function less per step at the same rate: the paper's 1e-4 suits its 7 M
             // parameters, 1e-3 suited the ~83 k of the stop-16 `fast`, 3e-4 these 1.8 M.
@@ -490,6 +491,15 @@ impl LearnerConfig {
                 loss: LossKind::CrossEntropy,
                 boltzmann_region: BoltzmannRegion::Mask,
                 prioritise_failures: 0,
+                // In f32 (no native bf16), where `fast`'s grasp costs 3–4 s against the 1 s
+                // budget: the paper's k = 10 L1'' pixels for the first 150 grasps, then 3,
+                // whose no-gradient q2 pass over 24 crops in place of 80 takes 28–31 % off the
+                // SGD step. Against 10 throughout over 6 seeds to 600 grasps (stops 45–48,
+                // docs/experiments.md): +0.025 ± 0.029 on 500 test grasps at 600, training
+                // success over grasps 301–600 +0.081 ± 0.031 (up at 6 of 6), the first 150
+                // grasps bit for bit 10's. In bf16 `fast` meets the budget at 10, and its
+                // figures past 150 grasps were measured there.
+                boltzmann_pixels_schedule: if precision == Precision::F32 { vec![PixelsStep { from: 150, pixels: 3 }] } else { Vec::new() },
                 ..AgentConfig::default()
             },
             train: TrainConfig::default(),
@@ -515,6 +525,7 @@ impl LearnerConfig {
         // of 80 takes 27 % off the SGD step, and no learning cost showed over 8–12 seeds
         // (docs/experiments.md, stop 42).
         c.agent.boltzmann_pixels = 3;
+        c.agent.boltzmann_pixels_schedule.clear();
         c
     }
 
@@ -529,11 +540,22 @@ impl LearnerConfig {
 
     /// This configuration with the keys of a TOML text merged over it, table by table (keys it
     /// does not give keep their values): how ablations and variants are written.
+    ///
+    /// One rule beyond the merge: a text that sets `agent.boltzmann_pixels` and no
+    /// `agent.boltzmann_pixels_schedule` means that k throughout, so the preset's schedule
+    /// (`fast` in f32 hands over to 3 at 150 grasps) is dropped; otherwise an ablation at,
+    /// say, k = 20 would silently train at 3 after its 150th grasp.
     pub fn with_overrides(&self, toml_text: &str) -> Result<Self> {
         let over: toml::Value = toml::from_str(toml_text).map_err(|e| LearnError::Config(format!("not TOML: {e}")))?;
+        let agent_keys = over.get("agent").and_then(|a| a.as_table());
+        let k_alone = agent_keys.is_some_and(|a| a.contains_key("boltzmann_pixels") && !a.contains_key("boltzmann_pixels_schedule"));
         let mut v = toml::Value::try_from(self).map_err(|e| LearnError::Config(e.to_string()))?;
         merge(&mut v, over);
-        v.try_into().map_err(|e: toml::de::Error| LearnError::Config(e.to_string()))
+        let mut merged: Self = v.try_into().map_err(|e: toml::de::Error| LearnError::Config(e.to_string()))?;
+        if k_alone {
+            merged.agent.boltzmann_pixels_schedule.clear();
+        }
+        Ok(merged)
     }
 
     pub fn validate(&self, heightmap_side: usize) -> Result<()> {

@@ -271,7 +271,7 @@ fn precision_defaults_to_f32_for_old_configs() {
 
 /// Every preset is found by name and valid for the simulator's 128-px view; `lite` is `fast`
 /// with narrower networks (a third of `fast`'s parameters or fewer) and nothing else
-/// changed but Adam's rate and the L1'' pixel count; an unknown name is refused with the names there are.
+/// changed but Adam's rate and the L1'' pixel count (and `fast`'s f32 hand-over of it); an unknown name is refused with the names there are.
 #[test]
 fn presets_by_name() {
     let _rng = torch_rng();
@@ -295,6 +295,7 @@ fn presets_by_name() {
     let mut back = lite.clone();
     (back.preset, back.q1.fields, back.q2.fields, back.q2.block_kernel, back.agent.lr) = (fast.preset.clone(), fast.q1.fields.clone(), fast.q2.fields.clone(), fast.q2.block_kernel, fast.agent.lr);
     back.agent.boltzmann_pixels = fast.agent.boltzmann_pixels;
+    back.agent.boltzmann_pixels_schedule = fast.agent.boltzmann_pixels_schedule.clone();
     assert_eq!(back, fast);
     let err = LearnerConfig::preset("tiny").unwrap_err().to_string();
     assert!(err.contains("tiny") && err.contains("lite") && err.contains("paper"), "{err}");

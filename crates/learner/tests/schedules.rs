@@ -129,3 +129,30 @@ fn pixel_schedules_out_of_order_are_refused_and_steps_apply_from_their_grasp() {
     let e = LearnerConfig::fast().with_overrides("[agent]\nboltzmann_pixels_schedule = [{ from = 150, k = 3 }]\n").unwrap_err().to_string();
     assert!(e.contains("unknown field `k`") && e.contains("`pixels`"), "{e}");
 }
+
+/// `fast` in f32 hands L1'' from 10 to 3 pixels at 150 grasps and in bf16 keeps 10; `lite`
+/// (3 throughout) carries no schedule; a learner config that sets `boltzmann_pixels` alone
+/// means that k throughout, and one that also gives a schedule keeps it.
+#[test]
+fn fast_hands_over_in_f32_and_a_k_set_alone_holds_throughout() {
+    use equi::Precision;
+    let fast = LearnerConfig::fast();
+    let want = if fast.precision == Precision::F32 { vec![PixelsStep { from: 150, pixels: 3 }] } else { Vec::new() };
+    assert_eq!(fast.agent.boltzmann_pixels_schedule, want, "precision {:?}", fast.precision);
+    assert_eq!(fast.agent.boltzmann_pixels, 10);
+    fast.validate(128).unwrap();
+    let lite = LearnerConfig::lite();
+    assert!(lite.agent.boltzmann_pixels_schedule.is_empty());
+    assert_eq!((lite.agent.boltzmann_pixels_at(0), lite.agent.boltzmann_pixels_at(10_000)), (3, 3));
+    // Whatever the CPU, start from the f32 preset's schedule.
+    let mut f32_fast = LearnerConfig::fast();
+    f32_fast.agent.boltzmann_pixels_schedule = vec![PixelsStep { from: 150, pixels: 3 }];
+    assert_eq!((f32_fast.agent.boltzmann_pixels_at(149), f32_fast.agent.boltzmann_pixels_at(150)), (10, 3));
+    let k20 = f32_fast.with_overrides("[agent]\nboltzmann_pixels = 20\n").unwrap();
+    assert!(k20.agent.boltzmann_pixels_schedule.is_empty());
+    assert_eq!(k20.agent.boltzmann_pixels_at(10_000), 20, "k = 20 throughout");
+    let both = f32_fast.with_overrides("[agent]\nboltzmann_pixels = 20\nboltzmann_pixels_schedule = [{ from = 300, pixels = 5 }]\n").unwrap();
+    assert_eq!((both.agent.boltzmann_pixels_at(299), both.agent.boltzmann_pixels_at(300)), (20, 5));
+    let other_key = f32_fast.with_overrides("[agent]\nlr = 1e-4\n").unwrap();
+    assert_eq!(other_key.agent.boltzmann_pixels_schedule, vec![PixelsStep { from: 150, pixels: 3 }], "other keys keep the preset's schedule");
+}
