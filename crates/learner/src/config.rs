@@ -138,8 +138,8 @@ pub struct AgentConfig {
     /// (stop 44). The README's main job at 3 read 0.48 after 150 grasps against 0.84 at 10
     /// (seed 0; 0.75 against 0.80 at seed 1; stop 45), and every 150-grasp comparison so far has 3 behind, so `fast`, the
     /// preset for CPUs whose bf16 already meets the time budget at 10, keeps 10. Runs at 10 to
-    /// 150 grasps, then 3, learnt as those at 10 throughout to 300 (6 seeds, stop 45); that is
-    /// `boltzmann_pixels_schedule = [{ from = 150, pixels = 3 }]` (stop 46).
+    /// 150 grasps, then 3, learnt as those at 10 throughout to 600 (6 seeds, stops 45–48); that
+    /// is `boltzmann_pixels_schedule = [{ from = 150, pixels = 3 }]`, `fast`'s in f32 since stop 48.
     pub boltzmann_pixels: usize,
     /// k of L1'' from a training grasp on, e.g. `[{ from = 150, pixels = 3 }]`:
     /// `boltzmann_pixels` for the SGD after grasps 1–150, 3 from the 151st grasp on. Empty:
@@ -147,11 +147,10 @@ pub struct AgentConfig {
     /// third of 10's crops, but has been behind 10 at 150 grasps in every comparison, while a
     /// run at 10 handed to 3 at 150 grasps learnt as 10 does (stop 45); a schedule keeps 10's
     /// first 150 grasps bit for bit and 3's step after them, in one command. Measured to 600
-    /// grasps (stops 46–47, `fast`, 4 seeds): −0.007 ± 0.018 on 500 test grasps against 10
-    /// throughout (−0.035 ± 0.009 on the runs' own 200), training success +0.055 ± 0.028, the
-    /// SGD step 28 % shorter after grasp 150 in f32; empty in every preset: the test-success
-    /// targets are further off than the time budget, and the presets' figures after 150
-    /// grasps were measured at 10 throughout.
+    /// grasps (stops 46–48, `fast`, 6 seeds): +0.025 ± 0.029 on 500 test grasps against 10
+    /// throughout (+0.015 ± 0.033 on the runs' own 200), training success over grasps
+    /// 301–600 +0.081 ± 0.031 (up at 6 of 6), the SGD step 28–31 % shorter after grasp 150
+    /// in f32; so `fast` carries it in f32 (stop 48), and is empty in bf16, `lite` and `paper`.
     pub boltzmann_pixels_schedule: Vec<PixelsStep>,
     /// Where L1'' draws its pixels: the whole action region (the original) or only the action
     /// mask (heights above 5 mm dilated by 4 px, the simulator's default mask), where the agent acts.
