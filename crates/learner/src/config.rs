@@ -533,7 +533,7 @@ impl LearnerConfig {
             "fast" => Ok(Self::fast()),
             "lite" => Ok(Self::lite()),
             "paper" => Ok(Self::paper()),
-            other => Err(LearnError::Config(format!("unknown preset {other:?} (fast, lite, paper)"))),
+            other => Err(LearnError::Config(format!("unknown preset {other:?} ({})", PRESETS.join(", ")))),
         }
     }
 
@@ -560,10 +560,11 @@ impl LearnerConfig {
     pub fn validate(&self, heightmap_side: usize) -> Result<()> {
         let bad = |m: String| Err(LearnError::Config(m));
         let a = &self.agent;
-        if !["fast", "lite", "paper"].contains(&self.preset.as_str()) {
+        if !PRESETS.contains(&self.preset.as_str()) {
             return bad(format!(
-                "preset {:?} is not one of fast, lite, paper (it names the preset a config starts from: choose it with --preset)",
-                self.preset
+                "preset {:?} is not one of {} (it names the preset a config starts from: choose it with --preset)",
+                self.preset,
+                PRESETS.join(", ")
             ));
         }
         if !(finite_positive(a.train_tau) && finite_positive(a.test_tau)) || a.train_angle_tau.is_some_and(|t| !finite_positive(t)) {
@@ -617,7 +618,7 @@ impl LearnerConfig {
             ));
         }
         for (i, s) in a.lr_schedule.iter().enumerate() {
-            if !(s.lr > 0.0 && s.lr.is_finite()) {
+            if !finite_positive(s.lr) {
                 return bad(format!("agent.lr_schedule[{i}]: lr {} must be a finite number > 0", s.lr));
             }
         }
@@ -679,6 +680,9 @@ impl LearnerConfig {
         Ok(())
     }
 }
+
+/// The presets' names, as `LearnerConfig::preset` knows them.
+pub const PRESETS: [&str; 3] = ["fast", "lite", "paper"];
 
 fn finite_positive(x: f64) -> bool {
     x.is_finite() && x > 0.0

@@ -178,13 +178,13 @@ pub fn checkpoint_grasps(run: &Path) -> Result<usize> {
     Ok(read_state(&checkpoint_dir(run))?.grasps_done)
 }
 
-/// Non-empty lines of a file (0 where it does not exist).
-fn count_lines(path: &Path) -> Result<usize> {
+/// The non-empty lines of a log file (none where it does not exist).
+fn log_lines(path: &Path) -> Result<Vec<String>> {
     if !path.exists() {
-        return Ok(0);
+        return Ok(Vec::new());
     }
     let text = std::fs::read_to_string(path).map_err(|e| run_err(path, e))?;
-    Ok(text.lines().filter(|l| !l.trim().is_empty()).count())
+    Ok(text.lines().filter(|l| !l.trim().is_empty()).map(str::to_string).collect())
 }
 
 /// Keeps the first `keep` lines of a file (used on resume to drop lines after the checkpoint).
@@ -192,10 +192,9 @@ fn truncate_lines(path: &Path, keep: usize) -> Result<()> {
     if !path.exists() {
         return Ok(());
     }
-    let text = std::fs::read_to_string(path).map_err(|e| run_err(path, e))?;
-    let kept: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).take(keep).collect();
+    let kept: String = log_lines(path)?.iter().take(keep).map(|l| format!("{l}\n")).collect();
     let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, kept.iter().map(|l| format!("{l}\n")).collect::<String>()).map_err(|e| run_err(&tmp, e))?;
+    std::fs::write(&tmp, kept).map_err(|e| run_err(&tmp, e))?;
     std::fs::rename(&tmp, path).map_err(|e| run_err(path, e))
 }
 
@@ -248,20 +247,22 @@ impl Trainer {
             fresh.start_episode()?;
             return Ok(fresh);
         }
-        let mut t = Self::build(run, cfg, device)?;
-        t.state = read_state(&ck)?;
+        // The counters are checked before the run is built (meshes loaded, networks made).
         // Every grasp is logged before the checkpoint that counts it is written.
+        let state = read_state(&ck)?;
         let log = run.join("grasps.jsonl");
-        let logged = count_lines(&log)?;
-        if logged < t.state.grasps_done {
+        let logged = log_lines(&log)?.len();
+        if logged < state.grasps_done {
             return Err(run_err(
                 &log,
                 format!(
                     "holds {logged} grasps but the checkpoint counts {}: the log was cut, or the checkpoint is another run's; refusing to resume",
-                    t.state.grasps_done
+                    state.grasps_done
                 ),
             ));
         }
+        let mut t = Self::build(run, cfg, device)?;
+        t.state = state;
         t.agent.q1.load(&ck.join("q1.safetensors"))?;
         t.agent.q2.load(&ck.join("q2.safetensors"))?;
         t.agent.opt1.load(&ck.join("opt1.safetensors"))?;

@@ -296,7 +296,6 @@ impl SimConfig {
         self
     }
 
-    /// Rejects values that would make the simulation meaningless, naming the field.
     /// Refuses any value that would make the simulation meaningless, hang or exhaust memory,
     /// naming the key. Why so many bounds: every number here comes from a user's TOML file,
     /// and a NaN drop height, an infinite noise level or a 100,000-px mask disk otherwise
