@@ -88,5 +88,14 @@ if "$ROOT/symgrasp" summary "$run_dir/checkpoint" > /dev/null 2> "$(dirname "$ru
 fi
 grep -q 'no config.toml' "$(dirname "$run_dir")/summary.err" || { echo "summary: unclear error: $(cat "$(dirname "$run_dir")/summary.err")" >&2; exit 1; }
 echo "symgrasp eval records / summary: ok"
+# bench train times the grasps at a point of the learner's schedules (--at-grasp).
+bench_cfg="$(dirname "$run_dir")/bench-learner.toml"
+{ cat "$ROOT/scripts/testdata/tiny-learner.toml"; echo 'boltzmann_pixels_schedule = [{ from = 150, pixels = 1 }]'; } > "$bench_cfg"
+for at in 0:2 150:1; do
+  bench_out="$("$ROOT/symgrasp" --threads 2 bench train --learner-config "$bench_cfg" --grasps 2 --warmup 1 --at-grasp "${at%%:*}" --json)"
+  grep -q "\"at_grasp\":${at%%:*}," <<<"$bench_out" && grep -q "\"l1_pixels\":${at##*:}," <<<"$bench_out" && grep -q '"sgd_ms"' <<<"$bench_out" \
+    || { echo "symgrasp bench train --at-grasp ${at%%:*}: want l1_pixels ${at##*:} in $bench_out" >&2; exit 1; }
+done
+echo "symgrasp bench train --at-grasp: ok"
 # one closing summary over all test binaries (cargo's own last line is the doc-test binary's)
 awk '/^test result:/ { p += $4; f += $6; s += $8 } END { printf "tests: %d passed, %d failed, %d skipped\n", p, f, s }' "$log"

@@ -33,7 +33,7 @@ pub struct WorldArgs {
 pub struct RenderArgs {
     #[command(flatten)]
     pub scene: SceneArgs,
-    /// output folder for heightmap.png, rgb.png, ids.png
+    /// output folder for heightmap.png, rgb.png, ids.png and mask.png
     #[arg(long)]
     pub out: PathBuf,
 }

@@ -292,6 +292,10 @@ pub struct BenchTrainArgs {
     pub grasps: usize,
     #[arg(long, default_value_t = 3)]
     pub warmup: usize,
+    /// time the grasps with the rates and L1'' pixels that training uses from this grasp on
+    /// (the learner's schedules; f32 `fast` hands L1'' over from 10 to 3 pixels at 150)
+    #[arg(long, default_value_t = 0)]
+    pub at_grasp: usize,
     #[arg(long, default_value = "auto")]
     pub device: String,
     #[arg(long)]
@@ -305,6 +309,7 @@ pub fn bench_train(args: &BenchTrainArgs, threads: usize) -> Result<()> {
         bail!("bench train: --grasps must be ≥ 1 (the grasps timed after the warm-up)");
     }
     let mut learner = learner_config(&args.preset, args.learner_config.as_deref())?;
+    learner.agent = learner.agent.schedules_from(args.at_grasp);
     // Learning from the first grasp, so every timed grasp has its SGD step.
     learner.agent.random_grasps = 0;
     learner.agent.training_offset = 0;
@@ -324,7 +329,8 @@ pub fn bench_train(args: &BenchTrainArgs, threads: usize) -> Result<()> {
     }
     let _ = std::fs::remove_dir_all(&dir);
     let j = serde_json::json!({
-        "preset": args.preset, "grasps": args.grasps, "threads": threads,
+        "preset": args.preset, "grasps": args.grasps, "threads": threads, "at_grasp": args.at_grasp,
+        "l1_pixels": t.agent.l1b_pixels(),
         "sim_ms": median(&sim_ms), "select_ms": median(&sel), "sgd_ms": median(&sgd), "total_ms": median(&tot),
         "q1_params": t.agent.q1.num_params(), "q2_params": t.agent.q2.num_params(),
         "precision": t.cfg.learner.precision,

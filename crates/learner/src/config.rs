@@ -246,6 +246,28 @@ impl AgentConfig {
     pub fn boltzmann_pixels_at(&self, grasp: usize) -> usize {
         self.boltzmann_pixels_schedule.iter().rev().find(|s| s.from <= grasp).map_or(self.boltzmann_pixels, |s| s.pixels)
     }
+
+    /// This config with its schedules moved on by `grasp` grasps: at grasp i it trains with
+    /// the rates and k that this one uses at grasp `grasp + i`. Why: `bench train` times a
+    /// few dozen grasps from an empty buffer, so without this it only ever sees a
+    /// schedule's first step (f32 `fast` hands L1'' over from 10 to 3 pixels at grasp 150).
+    pub fn schedules_from(&self, grasp: usize) -> AgentConfig {
+        let mut a = self.clone();
+        let (l1, l2) = self.lr_at(grasp);
+        a.lr = l1;
+        // lr_at scales q2's rate by each step's ratio to `lr`; with `lr` moved, the same
+        // ratio applied to the moved q2 rate gives every later step the same q2 rate.
+        a.q2_lr = self.q2_lr.map(|_| l2);
+        a.lr_schedule = self.lr_schedule.iter().filter(|s| s.from > grasp).map(|s| LrStep { from: s.from - grasp, lr: s.lr }).collect();
+        a.boltzmann_pixels = self.boltzmann_pixels_at(grasp);
+        a.boltzmann_pixels_schedule = self
+            .boltzmann_pixels_schedule
+            .iter()
+            .filter(|s| s.from > grasp)
+            .map(|s| PixelsStep { from: s.from - grasp, pixels: s.pixels })
+            .collect();
+        a
+    }
 }
 
 /// The selection ensemble: each network's logits averaged over the exact symmetries it lacks:
@@ -458,7 +480,7 @@ impl LearnerConfig {
             // Half the paper's fields in both networks (q1 [8, 16, 32, 64] with the paper's
             // 16-scalar head, on the heightmap pooled to 64×64; q2 [4, 8, 16, 32]): a quarter
             // of the paper's parameters: 1.5 M and 0.27 M. Against the stop-16 size
-            // (q1 [4, 4, 8, 8], q2 [2, 4, 8, 8], ~1/40 of these parameters) it tested
+            // (q1 [4, 4, 8, 8], q2 [2, 4, 8, 8], ~1/20 of these parameters) it tested
             // better on every one of 4 seeds after 600 grasps (docs/experiments.md, "Medium networks").
             // A centred input keeps every stage of q1 awake at initialisation (docs/experiments.md, "Dead
             // units in the small q1").

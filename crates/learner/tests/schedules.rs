@@ -156,3 +156,29 @@ fn fast_hands_over_in_f32_and_a_k_set_alone_holds_throughout() {
     let other_key = f32_fast.with_overrides("[agent]\nlr = 1e-4\n").unwrap();
     assert_eq!(other_key.agent.boltzmann_pixels_schedule, vec![PixelsStep { from: 150, pixels: 3 }], "other keys keep the preset's schedule");
 }
+
+/// `AgentConfig::schedules_from(G)` (what `bench train --at-grasp G` times) trains at every
+/// grasp i with the rates and k of grasp G + i of the config it came from, q2's own rate
+/// included, and still validates.
+#[test]
+fn schedules_moved_on_by_g_grasps_read_at_i_what_the_original_reads_at_g_plus_i() {
+    let mut l = LearnerConfig::fast();
+    l.agent.q2_lr = Some(6e-4);
+    l.agent.lr_schedule = vec![LrStep { from: 100, lr: 2e-4 }, LrStep { from: 300, lr: 1e-4 }];
+    l.agent.boltzmann_pixels_schedule = vec![PixelsStep { from: 150, pixels: 3 }, PixelsStep { from: 400, pixels: 1 }];
+    l.validate(128).unwrap();
+    for g in [0, 1, 99, 100, 149, 150, 151, 299, 300, 399, 400, 1000] {
+        let mut moved = l.clone();
+        moved.agent = l.agent.schedules_from(g);
+        moved.validate(128).unwrap();
+        for i in [0, 1, 49, 50, 51, 149, 150, 151, 249, 250, 300, 2000] {
+            let (a, b) = (moved.agent.lr_at(i), l.agent.lr_at(g + i));
+            assert!((a.0 - b.0).abs() < 1e-15 && (a.1 - b.1).abs() < 1e-15, "lr at {g} + {i}: {a:?} against {b:?}");
+            assert_eq!(moved.agent.boltzmann_pixels_at(i), l.agent.boltzmann_pixels_at(g + i), "k at {g} + {i}");
+        }
+    }
+    let f = l.agent.schedules_from(150);
+    assert_eq!((f.boltzmann_pixels, f.boltzmann_pixels_schedule.clone()), (3, vec![PixelsStep { from: 250, pixels: 1 }]));
+    assert_eq!(f.lr_schedule, vec![LrStep { from: 150, lr: 1e-4 }]);
+    assert_eq!(l.agent.schedules_from(0), l.agent, "moved on by nothing, the same config");
+}
