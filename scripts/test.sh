@@ -10,6 +10,14 @@ source "$ROOT/.libtorch/env.sh"
 cd "$ROOT"
 log="$(mktemp)"
 trap 'rm -f "$log"' EXIT
+# Where ../shared is here (CI has it), the tests that read it must find it: a wrong path in a
+# test would otherwise turn it into a silent skip that counts as a pass.
+if [ -d "$ROOT/../shared" ]; then
+  export SYMGRASP_SHARED_REQUIRED=1
+  echo "../shared is present: the tests that read it must find their data"
+else
+  echo "../shared is absent: the tests that read it skip"
+fi
 cargo test --release --workspace "$@" 2>&1 | tee "$log"
 # the command contract other checks rely on
 "$ROOT/symgrasp" equi check --json > /dev/null
@@ -18,6 +26,10 @@ sim_out="$("$ROOT/symgrasp" sim heuristic --attempts 20 --seed 1 --json)"
 for key in attempts success_rate median_ms_per_attempt resets; do
   grep -q "\"$key\"" <<<"$sim_out" || { echo "symgrasp sim heuristic: no \"$key\" in $sim_out" >&2; exit 1; }
 done
+# The heuristic grasper lifts almost everything on the default scene (1.0 here at seed 1):
+# below 0.7 the gripper or the scene is broken, whatever the keys say.
+grep -q '"attempts":20,' <<<"$sim_out" && awk -v r="$(grep -o '"success_rate":[0-9.e-]*' <<<"$sim_out" | cut -d: -f2)" 'BEGIN { exit !(r >= 0.7) }' \
+  || { echo "symgrasp sim heuristic: want 20 attempts at success rate >= 0.7 in $sim_out" >&2; exit 1; }
 render_dir="$(mktemp -d)"
 trap 'rm -f "$log"; rm -rf "$render_dir"' EXIT
 "$ROOT/symgrasp" sim render --seed 1 --out "$render_dir" > /dev/null
@@ -51,13 +63,24 @@ for _ in $(seq 1 3600); do
   kill -0 "$train_pid" 2>/dev/null || break
   sleep 0.5
 done
-kill -9 "$train_pid" 2>/dev/null || true
+# A run that ended before the kill would leave the resume untested.
+kill -0 "$train_pid" 2>/dev/null || { echo "train: the run ended before it could be killed" >&2; exit 1; }
+kill -9 "$train_pid" || { echo "train: the run ended before it could be killed" >&2; exit 1; }
 wait "$train_pid" 2>/dev/null || true
 test -f "$run_dir/checkpoint/state.json" || { echo "train: no checkpoint before the kill" >&2; exit 1; }
+# The grasps the checkpoint counts must come through the resume unchanged (their lines carry
+# timings, so a run that started over would rewrite them).
+saved=$(grep -o '"grasps_done":[0-9]*' "$run_dir/checkpoint/state.json" | cut -d: -f2)
+[ "$saved" -gt 0 ] && [ "$saved" -lt 60 ] || { echo "train: the checkpoint counts $saved grasps, want 1..59" >&2; exit 1; }
+head -n "$saved" "$run_dir/grasps.jsonl" > "$(dirname "$run_dir")/saved.jsonl"
 "$ROOT/symgrasp" --threads 2 train --resume "$run_dir" --no-progress > /dev/null 2>&1
-grasps=$(grep -c . "$run_dir/grasps.jsonl")
-points=$(grep -c . "$run_dir/metrics.jsonl")
-[ "$grasps" = 60 ] && [ "$points" = 3 ] || { echo "train --resume: $grasps grasp lines (want 60), $points metric lines (want 3)" >&2; exit 1; }
+head -n "$saved" "$run_dir/grasps.jsonl" | cmp -s - "$(dirname "$run_dir")/saved.jsonl" \
+  || { echo "train --resume: the $saved checkpointed grasp lines changed" >&2; exit 1; }
+# Every grasp once and in order, every evaluation point once.
+[ "$(grep -o '^{"grasp":[0-9]*' "$run_dir/grasps.jsonl" | cut -d: -f2 | tr '\n' ' ')" = "$(seq -s ' ' 0 59) " ] \
+  || { echo "train --resume: grasp numbers are not 0..59 once each" >&2; exit 1; }
+[ "$(grep -o '^{"grasps":[0-9]*' "$run_dir/metrics.jsonl" | cut -d: -f2 | tr '\n' ' ')" = "0 30 60 " ] \
+  || { echo "train --resume: metric points are not at 0, 30, 60 grasps: $(cat "$run_dir/metrics.jsonl")" >&2; exit 1; }
 test -s "$run_dir/curve.png" || { echo "train: no curve.png" >&2; exit 1; }
 "$ROOT/symgrasp" eval --run "$run_dir" --grasps 5 --json | grep -q '"success_rate"' || { echo "eval: no success_rate" >&2; exit 1; }
 "$ROOT/symgrasp" eval --run "$run_dir" --grasps 5 --ensemble --json | grep -q '"success_rate"' || { echo "eval --ensemble: no success_rate" >&2; exit 1; }
@@ -98,4 +121,4 @@ for at in 0:2 150:1; do
 done
 echo "symgrasp bench train --at-grasp: ok"
 # one closing summary over all test binaries (cargo's own last line is the doc-test binary's)
-awk '/^test result:/ { p += $4; f += $6; s += $8 } END { printf "tests: %d passed, %d failed, %d skipped\n", p, f, s }' "$log"
+awk '/^test result:/ { p += $4; f += $6; s += $8 } END { printf "tests: %d passed, %d failed, %d ignored (helpers other tests run)\n", p, f, s }' "$log"

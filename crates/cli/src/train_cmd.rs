@@ -262,6 +262,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
                 "repeated_failures": out.repeated_failures,
                 "last_object_attempts": out.last_object_attempts,
                 "last_object_success": out.last_object_success(),
+                "adapt_sgd_steps": out.adapt_sgd_steps,
             })
         );
     } else {
@@ -275,6 +276,9 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         match out.last_object_success() {
             Some(r) => println!("{} grasps with one object left: success rate {r:.3}", out.last_object_attempts),
             None => println!("no grasp with one object left"),
+        }
+        if args.adapt_steps > 0 {
+            println!("adaptation: {} SGD steps over the failures, undone at the end", out.adapt_sgd_steps);
         }
     }
     Ok(())

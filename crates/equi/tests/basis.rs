@@ -40,6 +40,8 @@ fn orthonormal_rows(m: &Tensor) -> Tensor {
 #[test]
 fn basis_spans_e2cnn_sampled_basis() {
     let Some(dir) = shared_dir() else {
+        // scripts/test.sh sets this where ../shared exists: then a miss is a wrong path.
+        assert!(std::env::var_os("SYMGRASP_SHARED_REQUIRED").is_none(), "../shared is present but ../shared/reference/e2cnn-basis is not found");
         eprintln!("skipped: ../shared/reference/e2cnn-basis not present");
         return;
     };

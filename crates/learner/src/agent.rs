@@ -445,10 +445,10 @@ impl Agent {
     pub fn select_tempered<R: Rng>(&mut self, heightmap: &[f32], mask: &Grid<bool>, tau: f64, angle_tau: f64, random: bool, rng: &mut R) -> Result<Choice> {
         let n = self.side;
         if heightmap.len() != n * n || mask.rows != n || mask.cols != n {
-            return Err(LearnError::Config(format!("heightmap/mask must be {n}×{n}")));
+            return Err(LearnError::Input(format!("heightmap and mask must be {n}×{n}, got {} heights and a {}×{} mask", heightmap.len(), mask.rows, mask.cols)));
         }
         if heightmap.iter().any(|v| !v.is_finite()) {
-            return Err(LearnError::Config("heightmap holds NaN or infinite values".into()));
+            return Err(LearnError::Input("heightmap holds NaN or infinite values".into()));
         }
         let region: Vec<(usize, usize)> = (self.border..n - self.border)
             .flat_map(|r| (self.border..n - self.border).map(move |c| (r, c)))
@@ -604,6 +604,7 @@ impl Agent {
 
     /// The loss of a batch (with gradients attached) and its terms.
     pub fn loss<R: Rng>(&self, batch: &[Sample], rng: &mut R) -> Result<(Tensor, LossTerms)> {
+        self.check_batch(batch)?;
         let n = self.side;
         let b = batch.len();
         let maps: Vec<&[f32]> = batch.iter().map(|s| s.heightmap.as_slice()).collect();
@@ -715,10 +716,37 @@ impl Agent {
     /// q2's own terms on a batch (L2 and, when on, the auxiliary outcome heads), with
     /// gradients attached: what `q2_step` trains on.
     pub fn q2_loss(&self, batch: &[Sample]) -> Result<Tensor> {
+        self.check_batch(batch)?;
         let maps: Vec<&[f32]> = batch.iter().map(|s| s.heightmap.as_slice()).collect();
         let (q2_out, ang_t, r) = self.q2_outputs(&self.heightmaps(&maps), batch)?;
         let l2 = self.term(&q2_out.select(1, 0).gather(1, &ang_t, false).view([-1]), &r);
         Ok(l2 + self.aux_loss(&q2_out, &ang_t, batch) * self.cfg.agent.aux_outcome_weight)
+    }
+
+    /// Refuses a batch the losses cannot use, before any tensor is built from it: libtorch
+    /// would abort the process on a heightmap of the wrong size or an index off the image,
+    /// and NaN heights would poison both networks' weights through one Adam step.
+    fn check_batch(&self, batch: &[Sample]) -> Result<()> {
+        let (n, angles) = (self.side, self.angles());
+        if batch.is_empty() {
+            return Err(LearnError::Input("an empty batch".into()));
+        }
+        for (i, s) in batch.iter().enumerate() {
+            let bad = |what: String| Err(LearnError::Input(format!("batch sample {i}: {what}")));
+            if s.heightmap.len() != n * n {
+                return bad(format!("heightmap has {} heights, not {n}×{n}", s.heightmap.len()));
+            }
+            if s.heightmap.iter().any(|v| !v.is_finite()) {
+                return bad("heightmap holds NaN or infinite values".into());
+            }
+            if s.row >= n || s.col >= n || s.angle >= angles {
+                return bad(format!("action (row {}, col {}, angle {}) outside the {n}×{n} image or {angles} angles", s.row, s.col, s.angle));
+            }
+            if !(0.0..=1.0).contains(&s.reward) {
+                return bad(format!("reward {} outside [0, 1]", s.reward));
+            }
+        }
+        Ok(())
     }
 
     /// q2's logits at a batch's grasp pixels (B, primitives + aux outputs, angles): one pass

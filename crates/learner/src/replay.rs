@@ -199,6 +199,15 @@ impl ReplayBuffer {
         if meta.len() != 2 || ints.len() != rewards.len() * 4 || aug.len() != ids.len() * 4 || outcomes.len() != rewards.len() {
             return Err("buffer: inconsistent sizes".into());
         }
+        if meta.iter().chain(&ints).chain(&ids).any(|v| *v < 0) {
+            return Err("buffer: a negative count, id, pixel, angle or side".into());
+        }
+        if let Some(i) = rewards.iter().position(|r| !(0.0..=1.0).contains(r)) {
+            return Err(format!("buffer: grasp {i} has reward {}, not in [0, 1]", rewards[i]));
+        }
+        if maps.iter().any(|v| !v.is_finite()) {
+            return Err("buffer: heightmaps hold NaN or infinite values".into());
+        }
         let mut buf = ReplayBuffer { capacity: meta[0].max(1) as usize, first_id: meta[1] as u64, ..Default::default() };
         let mut offset = 0;
         for (i, r) in rewards.iter().enumerate() {
@@ -218,14 +227,36 @@ impl ReplayBuffer {
             });
             offset = end;
         }
+        if offset != maps.len() {
+            return Err(format!("buffer: {} heights left over after the grasps' heightmaps", maps.len() - offset));
+        }
         for (i, id) in ids.iter().enumerate() {
             let a = &aug[i * 4..i * 4 + 4];
             let id = *id as u64;
             if id < buf.first_id || id >= buf.first_id + buf.grasps.len() as u64 {
                 return Err("buffer: an entry refers to a missing grasp".into());
             }
+            let rot_ok = a[0].fract() == 0.0 && (0.0..16.0).contains(&a[0]);
+            if !rot_ok || !a[1].is_finite() || !a[2].is_finite() || !(a[3] == 0.0 || a[3] == 1.0) {
+                return Err(format!("buffer: entry {i} has augmentation {a:?}, not (rotation 0..15, finite shifts, flip 0 or 1)"));
+            }
             buf.entries.push_back((id, Augment { rot16: a[0] as u8, t_row: a[1], t_col: a[2], flip: a[3] != 0.0 }));
         }
         Ok(buf)
+    }
+
+    /// Checks that every grasp fits an agent of heightmap `side` and `angles` angles, as a
+    /// resumed run's buffer must: a buffer from a run with another view or q2 would otherwise
+    /// index off the image in the first SGD step.
+    pub fn check_fits(&self, side: usize, angles: usize) -> std::result::Result<(), String> {
+        for (i, g) in self.grasps.iter().enumerate() {
+            if g.side != side || g.heightmap.len() != side * side {
+                return Err(format!("buffer: grasp {i} has a {}-px heightmap, the run's view is {side} px", g.side));
+            }
+            if g.row >= side || g.col >= side || g.angle >= angles {
+                return Err(format!("buffer: grasp {i} at (row {}, col {}, angle {}) is outside the {side}-px image or {angles} angles", g.row, g.col, g.angle));
+            }
+        }
+        Ok(())
     }
 }

@@ -270,6 +270,7 @@ impl Trainer {
         let bpath = ck.join("buffer.safetensors");
         let named = tch::Tensor::read_safetensors(&bpath).map_err(|e| run_err(&bpath, e))?;
         t.buffer = ReplayBuffer::from_tensors(&named).map_err(|e| run_err(&bpath, e))?;
+        t.buffer.check_fits(t.agent.side, t.agent.angles()).map_err(|e| run_err(&bpath, e))?;
         truncate_lines(&run.join("grasps.jsonl"), t.state.grasps_done)?;
         truncate_lines(&run.join("metrics.jsonl"), t.state.evals.len())?;
         // Rebuild the episode under way.
@@ -489,6 +490,9 @@ pub struct EvalOutcome {
     /// Test grasps made with one object left in the tray, and how many of them lifted it.
     pub last_object_attempts: usize,
     pub last_object_successes: usize,
+    /// SGD steps taken by evaluation-time adaptation (`adapt_steps` per failed test grasp;
+    /// 0 without it), all undone when the evaluation ends.
+    pub adapt_sgd_steps: usize,
 }
 
 impl EvalOutcome {
@@ -523,6 +527,7 @@ fn evaluate_choices(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, s
     let angles = agent.angles();
     let (mut succ, mut reward) = (0usize, 0.0f64);
     let (mut alone, mut alone_succ) = (0usize, 0usize);
+    let mut adapted = 0usize;
     let mut streak = FailureStreak::new(protocol);
     let mut episode = 0u64;
     env.reset(episode_seed(seed, EVAL_EPISODES, episode))?;
@@ -557,6 +562,7 @@ fn evaluate_choices(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, s
                 for _ in 0..adapt_steps {
                     let batch = adapt.sample(rng, a.batch, a.newest_slots(), angles);
                     agent.sgd_step(&batch, rng)?;
+                    adapted += 1;
                 }
             }
         }
@@ -571,6 +577,7 @@ fn evaluate_choices(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, s
         repeated_failures: streak.repeated_failures(),
         last_object_attempts: alone,
         last_object_successes: alone_succ,
+        adapt_sgd_steps: adapted,
     })
 }
 

@@ -22,6 +22,11 @@ fn seeded_agent(seed: i64, cfg: &LearnerConfig, side: usize, border: usize) -> l
 
 /// A small agent over `side`×`side` heightmaps, so that exact checks stay cheap.
 fn tiny(side: usize, border: usize, k: usize) -> Agent {
+    tiny_with_heads(side, border, k, 0.05)
+}
+
+/// `tiny` with its output layers drawn at `head_scale` of their full size.
+fn tiny_with_heads(side: usize, border: usize, k: usize, head_scale: f64) -> Agent {
     let mut cfg = LearnerConfig::fast();
     cfg.q1 = Q1Config { rotations: 4, flip: true, fields: vec![1, 2], kernel: 3, head_channels: 0 };
     cfg.q1_downsample = 1;
@@ -31,7 +36,7 @@ fn tiny(side: usize, border: usize, k: usize) -> Agent {
     cfg.agent = AgentConfig { lr: cfg.agent.lr, boltzmann_pixels: k, ..AgentConfig::default() };
     // Small random output layers: the fast preset zeroes them, which would make every Q exactly
     // 0.5; full-size ones saturate the sigmoids.
-    cfg.head_init_scale = 0.05;
+    cfg.head_init_scale = head_scale;
     seeded_agent(3, &cfg, side, border).unwrap()
 }
 
@@ -76,6 +81,12 @@ fn values(t: &Tensor) -> Vec<f64> {
 /// successes pull q1 to r, failures to the best *other* angle of q2 (clamped), each outcome
 /// averaged on its own, then summed. Returns (L1', L2, the successes' terms).
 fn hand_losses(agent: &Agent, batch: &[Sample], side: usize, f: impl Fn(f64, f64) -> f64) -> (f64, f64, Vec<f64>) {
+    hand_losses_over(agent, batch, side, f, true)
+}
+
+/// `hand_losses`, with the failure target over the other angles (`other_angles`, the paper)
+/// or over every angle (what a port that missed the correction would compute).
+fn hand_losses_over(agent: &Agent, batch: &[Sample], side: usize, f: impl Fn(f64, f64) -> f64, other_angles: bool) -> (f64, f64, Vec<f64>) {
     let (mut l2, mut succ, mut fail) = (0.0, vec![], vec![]);
     for s in batch {
         let hm = agent.heightmaps(&[s.heightmap.as_slice()]);
@@ -85,7 +96,7 @@ fn hand_losses(agent: &Agent, batch: &[Sample], side: usize, f: impl Fn(f64, f64
         if s.reward > 0.0 {
             succ.push(f(q1, 1.0));
         } else {
-            let other = q2.iter().enumerate().filter(|(j, _)| *j != s.angle).map(|(_, v)| *v).fold(0.0, f64::max).clamp(0.0, 1.0);
+            let other = q2.iter().enumerate().filter(|(j, _)| !other_angles || *j != s.angle).map(|(_, v)| *v).fold(0.0, f64::max).clamp(0.0, 1.0);
             fail.push(f(q1, other));
         }
     }
@@ -103,15 +114,36 @@ fn four_grasps(side: usize) -> Vec<Sample> {
         .collect()
 }
 
+/// Puts each failure of `batch` at q2's best angle at its pixel, so that L1''s failure target
+/// (the best *other* angle) differs from q2's maximum over all angles: with a random angle it
+/// would differ only by chance, and a target taken over every angle would pass unseen.
+fn failures_at_q2s_best_angle(agent: &Agent, batch: &mut [Sample]) {
+    for s in batch.iter_mut().filter(|s| s.reward <= 0.0) {
+        let hm = agent.heightmaps(&[s.heightmap.as_slice()]);
+        let q2 = values(&agent.q2_values(&agent.crops(&hm, &[(0, s.row, s.col)])).unwrap());
+        s.angle = (0..q2.len()).max_by(|&a, &b| q2[a].total_cmp(&q2[b])).unwrap();
+    }
+}
+
+/// That L1' computed with the failure target over every angle differs from the paper's
+/// `l1` by far more than the checks' tolerance: else matching `l1` would not tell them apart.
+fn assert_target_correction_shows(agent: &Agent, batch: &[Sample], side: usize, f: impl Fn(f64, f64) -> f64, l1: f64) {
+    let (naive, _, _) = hand_losses_over(agent, batch, side, f, false);
+    assert!((naive - l1).abs() > 1e-4, "L1' over every angle {naive} vs over the other angles {l1}: the check would be empty");
+}
+
 /// L2 and L1' match the hand computation with Huber terms.
 #[test]
 fn loss_terms_match_hand_computation() {
     let side = 32;
-    let agent = tiny(side, 8, 0);
-    let batch = four_grasps(side);
+    // Output layers at half size, so that q2's angles differ by more than rounding.
+    let agent = tiny_with_heads(side, 8, 0, 0.5);
+    let mut batch = four_grasps(side);
+    failures_at_q2s_best_angle(&agent, &mut batch);
     let mut rng = rand::rngs::StdRng::seed_from_u64(0);
     let (_, terms) = agent.loss(&batch, &mut rng).unwrap();
     let (l1, l2, succ) = hand_losses(&agent, &batch, side, huber);
+    assert_target_correction_shows(&agent, &batch, side, huber, l1);
     assert!((terms.l2 - l2).abs() < 1e-6, "L2 {} vs {}", terms.l2, l2);
     assert!((terms.l1 - l1).abs() < 1e-6, "L1' {} vs {}", terms.l1, l1);
     assert_eq!(terms.l1_boltzmann, 0.0);
@@ -120,7 +152,7 @@ fn loss_terms_match_hand_computation() {
     // The "reward" ablation: failures regress q1 towards 0.
     let mut cfg = agent.cfg.clone();
     cfg.agent.failure_target = FailureTarget::Reward;
-    let mut a2 = tiny(side, 8, 0);
+    let mut a2 = tiny_with_heads(side, 8, 0, 0.5);
     a2.cfg = cfg;
     let (_, t2) = a2.loss(&batch, &mut rng).unwrap();
     let fail0: Vec<f64> = batch
@@ -195,13 +227,15 @@ fn l1_neighbours_add_the_grasps_targets_at_the_surrounding_q1_cells() {
 fn cross_entropy_loss_matches_hand_computation_and_survives_saturation() {
     use learner::config::LossKind;
     let side = 32;
-    let mut agent = tiny(side, 8, 0);
+    let mut agent = tiny_with_heads(side, 8, 0, 0.5);
     agent.cfg.agent.loss = LossKind::CrossEntropy;
-    let batch = four_grasps(side);
+    let mut batch = four_grasps(side);
+    failures_at_q2s_best_angle(&agent, &mut batch);
     let mut rng = rand::rngs::StdRng::seed_from_u64(0);
     let (_, terms) = agent.loss(&batch, &mut rng).unwrap();
     let bce = |q: f64, t: f64| -(t * q.ln() + (1.0 - t) * (1.0 - q).ln());
     let (l1, l2, _) = hand_losses(&agent, &batch, side, bce);
+    assert_target_correction_shows(&agent, &batch, side, bce, l1);
     assert!((terms.l2 - l2).abs() < 1e-5, "L2 {} vs {}", terms.l2, l2);
     assert!((terms.l1 - l1).abs() < 1e-5, "L1' {} vs {}", terms.l1, l1);
 
@@ -241,6 +275,112 @@ fn boltzmann_term_over_the_whole_region() {
     assert!((terms.l1_boltzmann - expect).abs() < 1e-6, "{} vs {}", terms.l1_boltzmann, expect);
 }
 
+/// L1'' over the action mask (`boltzmann_region = "mask"`) with k = the mask's pixel count:
+/// the draw without replacement takes exactly the mask's pixels, never the rest of the
+/// region, so the term is the mean Huber loss between q1 and max_θ q2 over the mask, which is
+/// built here by hand from the height above the threshold and the dilation disk.
+#[test]
+fn boltzmann_term_over_the_mask() {
+    let (side, border, peak) = (16usize, 4usize, (8usize, 9usize));
+    let mut map = vec![0.0f32; side * side];
+    map[peak.0 * side + peak.1] = 0.03;
+    let d = SimConfig::default().episode.mask_dilation as i64;
+    let inside = |x: usize| (border..side - border).contains(&x);
+    let mask: Vec<(usize, usize)> = (0..side)
+        .flat_map(|r| (0..side).map(move |c| (r, c)))
+        .filter(|&(r, c)| inside(r) && inside(c))
+        .filter(|&(r, c)| (r as i64 - peak.0 as i64).pow(2) + (c as i64 - peak.1 as i64).pow(2) <= d * d)
+        .collect();
+    let region = (side - 2 * border).pow(2);
+    assert!(mask.len() > 8 && mask.len() < region, "the mask ({}) is part of the region ({region})", mask.len());
+    let mut agent = tiny(side, border, mask.len());
+    assert_eq!(agent.mask.mask_dilation as i64, d);
+    agent.cfg.agent.boltzmann_region = learner::config::BoltzmannRegion::Mask;
+    let s = Sample { heightmap: map.clone(), row: 8, col: 8, angle: 2, reward: 0.0, outcome: None };
+    let hm = agent.heightmaps(&[s.heightmap.as_slice()]);
+    let q1 = values(&agent.q1_map(&hm).unwrap());
+    let term_over = |pixels: &[(usize, usize)]| {
+        pixels
+            .iter()
+            .map(|&(r, c)| {
+                let q2 = values(&agent.q2_values(&agent.crops(&hm, &[(0, r, c)])).unwrap());
+                huber(q1[r * side + c].clamp(0.0, 1.0), q2.iter().copied().fold(f64::NEG_INFINITY, f64::max).clamp(0.0, 1.0))
+            })
+            .sum::<f64>()
+            / pixels.len() as f64
+    };
+    let expect = term_over(&mask);
+    let all: Vec<(usize, usize)> = (border..side - border).flat_map(|r| (border..side - border).map(move |c| (r, c))).collect();
+    assert!((expect - term_over(&all)).abs() > 1e-6, "the mask's term equals the region's: the check would be empty");
+    for seed in 0..3 {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let (_, terms) = agent.loss(std::slice::from_ref(&s), &mut rng).unwrap();
+        assert!((terms.l1_boltzmann - expect).abs() < 1e-6, "draw {seed}: {} vs {expect}", terms.l1_boltzmann);
+    }
+}
+
+/// The crop check (`agent.crop_check`, on in the paper and the presets): a pixel whose crop has
+/// nothing in its centre is redrawn (up to 10 times). At a temperature high enough that q1
+/// hardly matters, a mask of one pixel on an object and one on bare floor gives the floor pixel
+/// about half the choices without the check and almost none with it (all 11 draws must land
+/// on it: 2^-11).
+#[test]
+fn crop_check_redraws_pixels_with_nothing_in_their_crop() {
+    let side = 32;
+    let (object, floor) = ((10usize, 10usize), (21usize, 21usize));
+    let map: Vec<f32> = (0..side * side)
+        .map(|i| {
+            let (r, c) = ((i / side) as f32 - object.0 as f32, (i % side) as f32 - object.1 as f32);
+            if r * r + c * c <= 9.0 { 0.03 } else { 0.0 }
+        })
+        .collect();
+    let mut mask = Grid::filled(side, side, false);
+    mask[object] = true;
+    mask[floor] = true;
+    let floor_share = |check: bool| {
+        let mut agent = tiny(side, 8, 0);
+        agent.cfg.agent.crop_check = check;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(4);
+        let picks: Vec<(usize, usize)> = (0..200).map(|_| agent.select(&map, &mask, 100.0, false, &mut rng).map(|c| (c.row, c.col)).unwrap()).collect();
+        assert!(picks.iter().all(|p| *p == object || *p == floor), "choices stay on the mask");
+        picks.iter().filter(|p| **p == floor).count()
+    };
+    let off = floor_share(false);
+    assert!((60..=140).contains(&off), "without the check the floor pixel takes about half the choices, took {off} of 200");
+    let on = floor_share(true);
+    assert!(on <= 2, "with the check the floor pixel is redrawn, yet took {on} of 200");
+}
+
+/// A batch the losses cannot use is refused by name before any tensor is built (libtorch
+/// would abort the process on a wrong size or an index off the image), and a refused SGD step
+/// leaves both networks and optimisers untouched (NaN heights would poison the weights).
+#[test]
+fn bad_batches_are_refused_by_name_and_change_nothing() {
+    let side = 32;
+    let mut agent = tiny(side, 8, 2);
+    let good = four_grasps(side);
+    let before = common::agent_state(&agent);
+    let cases: Vec<(&str, Box<dyn Fn(&mut Sample)>)> = vec![
+        ("heights, not 32×32", Box::new(|s| s.heightmap.truncate(100))),
+        ("NaN", Box::new(|s| s.heightmap[5] = f32::NAN)),
+        ("outside the 32×32 image", Box::new(|s| s.row = 32)),
+        ("outside the 32×32 image", Box::new(|s| s.angle = 8)),
+        ("reward", Box::new(|s| s.reward = 2.0)),
+    ];
+    let mut rng = rand::rngs::StdRng::seed_from_u64(0);
+    for (want, spoil) in &cases {
+        let mut batch = good.clone();
+        spoil(&mut batch[2]);
+        let e = agent.sgd_step(&batch, &mut rng).unwrap_err().to_string();
+        assert!(e.contains("batch sample 2") && e.contains(want), "{want}: {e}");
+        assert!(agent.q2_loss(&batch).unwrap_err().to_string().contains(want));
+    }
+    assert!(agent.sgd_step(&[], &mut rng).unwrap_err().to_string().contains("empty batch"));
+    assert!(common::agent_state(&agent) == before, "a refused step changed the agent");
+    agent.sgd_step(&good, &mut rng).unwrap();
+    assert!(common::agent_state(&agent) != before, "the good batch trains");
+}
+
 #[test]
 fn crops_replicate_edges_and_subtract_the_reference_height() {
     let side = 32;
@@ -269,42 +409,56 @@ fn crops_replicate_edges_and_subtract_the_reference_height() {
     }
 }
 
-/// An augmented grasp lands on the same object point at the matching angle: with a known
-/// elongated ridge, the mapped pixel keeps its height and the mapped angle keeps its angle to
-/// the ridge's axis.
-#[test]
-fn augmentation_moves_image_and_action_together() {
-    let n = 128;
-    let ridge_angle = 0.5f32; // ridge direction in (row, col) coordinates
-    let (ca, sa) = (ridge_angle.cos(), ridge_angle.sin());
-    let map: Vec<f32> = (0..n * n)
+/// A 128×128 map with one elongated ridge along `RIDGE_ANGLE` (row, col coordinates), its
+/// height rising along it so that every point of it is told apart; and a grasp on it.
+const RIDGE_ANGLE: f32 = 0.5;
+const RIDGE_GRASP: (usize, usize, usize) = (62, 67, 3);
+fn ridge_map(n: usize) -> Vec<f32> {
+    let (ca, sa) = (RIDGE_ANGLE.cos(), RIDGE_ANGLE.sin());
+    (0..n * n)
         .map(|i| {
             let (r, c) = ((i / n) as f32 - 60.0, (i % n) as f32 - 66.0);
             let along = r * ca + c * sa;
             let across = -r * sa + c * ca;
             if along.abs() < 18.0 && across.abs() < 5.0 { 0.03 + 0.0005 * along } else { 0.0 }
         })
-        .collect();
-    let (row, col, angle) = (62usize, 67usize, 3usize);
+        .collect()
+}
+
+/// That the augmented image `out` with the grasp (row, col, angle) shows the ridge grasp of
+/// `ridge_map` at the same object point (same height) at the same angle to the ridge's axis
+/// (a mirror, `flip`, reverses angles, so the relative angle changes sign with it).
+fn assert_same_ridge_grasp(n: usize, out: &[f32], (row, col, angle): (usize, usize, usize), flip: bool, what: &str) {
+    let map = ridge_map(n);
+    let (r0, c0, a0) = RIDGE_GRASP;
+    assert!((16..112).contains(&row) && (16..112).contains(&col), "{what} left the action region");
+    assert!((out[row * n + col] - map[r0 * n + c0]).abs() < 0.0015, "{what}: height moved");
+    // Ridge direction in the augmented image by PCA of its pixels.
+    let px: Vec<(f32, f32)> = (0..n * n).filter(|&i| out[i] > 0.0).map(|i| ((i / n) as f32, (i % n) as f32)).collect();
+    let (_, _, axis) = sim::grid::principal_axis(&px);
+    let pi = std::f32::consts::PI;
+    let rel = |theta: f32, axis: f32| (theta - axis).rem_euclid(pi);
+    let before = rel(a0 as f32 * pi / 8.0, RIDGE_ANGLE);
+    let before = if flip { (pi - before).rem_euclid(pi) } else { before };
+    let after = rel(angle as f32 * pi / 8.0, axis);
+    let d = (before - after).abs().min(pi - (before - after).abs());
+    assert!(d < 0.08, "{what}: grasp-to-ridge angle {before} became {after}");
+}
+
+/// An augmented grasp lands on the same object point at the matching angle: with a known
+/// elongated ridge, the mapped pixel keeps its height and the mapped angle keeps its angle to
+/// the ridge's axis.
+#[test]
+fn augmentation_moves_image_and_action_together() {
+    let n = 128;
+    let map = ridge_map(n);
+    let (row, col, angle) = RIDGE_GRASP;
     let mut rng = rand::rngs::StdRng::seed_from_u64(5);
     for _ in 0..40 {
         let a = sample_augment(&mut rng, n, 16, row, col, 4.8, true, true);
         let out = a.apply(&map, n);
         let (r2, c2) = a.map_point(n, row as f32, col as f32);
-        let (r2, c2) = (r2.round() as usize, c2.round() as usize);
-        assert!((16..112).contains(&r2) && (16..112).contains(&c2), "{a:?} left the action region");
-        assert!((out[r2 * n + c2] - map[row * n + col]).abs() < 0.0015, "{a:?}: height moved");
-        // Ridge direction in the augmented image by PCA of its pixels.
-        let px: Vec<(f32, f32)> = (0..n * n).filter(|&i| out[i] > 0.0).map(|i| ((i / n) as f32, (i % n) as f32)).collect();
-        let (_, _, axis) = sim::grid::principal_axis(&px);
-        let pi = std::f32::consts::PI;
-        let rel = |theta: f32, axis: f32| (theta - axis).rem_euclid(pi);
-        // A mirror reverses angles, so the relative angle changes sign with it.
-        let before = rel(angle as f32 * pi / 8.0, ridge_angle);
-        let before = if a.flip { (pi - before).rem_euclid(pi) } else { before };
-        let after = rel(a.map_angle(angle, 8) as f32 * pi / 8.0, axis);
-        let d = (before - after).abs().min(pi - (before - after).abs());
-        assert!(d < 0.08, "{a:?}: grasp-to-ridge angle {before} became {after}");
+        assert_same_ridge_grasp(n, &out, (r2.round() as usize, c2.round() as usize, a.map_angle(angle, 8)), a.flip, &format!("{a:?}"));
     }
     // A quarter turn without shift is exactly torch's rot90 (row→col) and shifts angles by 4.
     let a = Augment { rot16: 4, t_row: 0.0, t_col: 0.0, flip: false };
@@ -313,6 +467,32 @@ fn augmentation_moves_image_and_action_together() {
     assert_eq!(a.apply(&map, n), rot);
     assert_eq!(a.map_angle(3, 8), 7);
     assert_eq!(Augment { rot16: 0, t_row: 0.0, t_col: 0.0, flip: true }.map_angle(3, 8), 5);
+}
+
+/// The buffer's samples, as training draws them, carry the augmented image with the action
+/// moved with it: every sampled grasp lands on the same ridge point at the same angle to the
+/// ridge. Mirrored and plain copies are pushed as two grasps told apart by their reward, so
+/// that each sample's check knows whether it was mirrored.
+#[test]
+fn replay_samples_move_the_action_with_the_image() {
+    let n = 128;
+    let (row, col, angle) = RIDGE_GRASP;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+    let augs: Vec<Augment> = (0..48).map(|_| sample_augment(&mut rng, n, 16, row, col, 4.8, true, true)).collect();
+    let (mirrored, plain): (Vec<Augment>, Vec<Augment>) = augs.iter().partition(|a| a.flip);
+    assert!(mirrored.len() >= 8 && plain.len() >= 8, "both kinds drawn");
+    assert!(plain.iter().any(|a| a.rot16 % 4 != 0), "turns other than quarter turns drawn");
+    let mut buf = ReplayBuffer::new(1000);
+    let grasp = |reward: f32| Grasp { heightmap: ridge_map(n), side: n, row, col, angle, reward, outcome: None };
+    buf.push(grasp(1.0), &plain);
+    buf.push(grasp(0.0), &mirrored);
+    let mut moved = 0;
+    for s in (0..6).flat_map(|_| buf.sample(&mut rng, 8, NewestSlots::NONE, 8)) {
+        let flip = s.reward == 0.0;
+        assert_same_ridge_grasp(n, &s.heightmap, (s.row, s.col, s.angle), flip, &format!("sample at ({}, {}, {}), mirrored {flip}", s.row, s.col, s.angle));
+        moved += ((s.row, s.col, s.angle) != (row, col, angle)) as usize;
+    }
+    assert!(moved > 40, "the samples' actions moved ({moved} of 48)");
 }
 
 /// With `always` slots the newest grasp's copies end every batch, after a success as after a
@@ -399,6 +579,25 @@ fn replay_prioritises_the_newest_failure() {
         .collect();
     let err = ReplayBuffer::from_tensors(&bad).unwrap_err();
     assert!(err.contains("outcome code 7"), "{err}");
+    // Corrupt values are refused by name, not read into grasps that would index off the image.
+    let spoil = |name: &str, f: &dyn Fn(&Tensor) -> Tensor| -> String {
+        let named: Vec<_> = buf.to_tensors().into_iter().map(|(n, t)| if n == name { let t2 = f(&t); (n, t2) } else { (n, t) }).collect();
+        ReplayBuffer::from_tensors(&named).unwrap_err()
+    };
+    let e = spoil("entry_augments", &|t| t.fill(17.0));
+    assert!(e.contains("augmentation") && e.contains("rotation 0..15"), "{e}");
+    let e = spoil("heightmaps", &|t| t.fill(f64::NAN));
+    assert!(e.contains("NaN"), "{e}");
+    let e = spoil("grasp_ints", &|t| t.fill(-1));
+    assert!(e.contains("negative"), "{e}");
+    let e = spoil("rewards", &|t| t.fill(3.0));
+    assert!(e.contains("reward 3"), "{e}");
+    let e = spoil("heightmaps", &|t| Tensor::cat(&[t.flatten(0, -1), Tensor::zeros([5], (Kind::Float, Device::Cpu))], 0));
+    assert!(e.contains("5 heights left over"), "{e}");
+    // A buffer fits only an agent of its heightmap side and angle count (a resume checks it).
+    buf.check_fits(side, 8).unwrap();
+    assert!(buf.check_fits(32, 8).unwrap_err().contains("16-px heightmap, the run's view is 32 px"));
+    assert!(buf.check_fits(side, 1).unwrap_err().contains("outside the 16-px image or 1 angles"));
 }
 
 /// The auxiliary outcome heads: their term is the cross-entropy of q2's outputs after the
@@ -519,7 +718,10 @@ fn the_angle_draw_has_its_own_temperature() {
 }
 
 /// The whole pipeline is equivariant: a heightmap turned by 90° gives the turned q1 map, and
-/// q2 at the turned pixel gives the same values shifted by 4 angles (π/2).
+/// q2 on the turned crop gives the same values shifted by 4 angles (π/2). The turned crop is
+/// the one at (side − c, r), one row past the turned grasp pixel (side − 1 − c, r): a crop has
+/// an even side and its pixel at index crop/2, half a pixel past its centre (the original's
+/// layout, kept), so the crop the agent takes at the turned pixel is this one moved by a pixel.
 #[test]
 fn rotated_scene_rotates_q1_and_shifts_q2() {
     for (downsample, centre) in [(1, false), (2, false), (2, true)] {

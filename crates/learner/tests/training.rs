@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{dir, q1_weights, tiny_run};
+use common::{agent_state, dir, tiny_run};
 use learner::train::{RunConfig, Trainer};
 use learner::LearnerConfig;
 use sim::SimConfig;
@@ -29,7 +29,8 @@ fn smoke_training_writes_its_run_folder() {
     }
     assert_eq!(losses, 7, "SGD from grasp 4 on");
     let p = t.evaluate(5).unwrap();
-    assert!((0.0..=1.0).contains(&p.test_success));
+    assert_eq!(p.grasps, 10);
+    assert!(p.train_success_last150.is_finite() && p.wall_s > 0.0, "{p:?}");
     t.checkpoint().unwrap();
     assert_eq!(lines(&run.join("grasps.jsonl")), 10);
     assert_eq!(lines(&run.join("metrics.jsonl")), 2);
@@ -41,9 +42,11 @@ fn smoke_training_writes_its_run_folder() {
     let _ = std::fs::remove_dir_all(&run);
 }
 
-/// Checkpoint, then "kill" (drop the trainer after more grasps than were checkpointed),
-/// resume: weights, optimiser, buffer, counters and the episode under way come back, the
-/// logs are cut back to the checkpoint, and training continues to the end.
+/// Checkpoint, then "kill" (drop the trainer after more grasps and an evaluation than were
+/// checkpointed), resume: both networks' weights and both optimisers come back exactly, the
+/// logs are cut back to the checkpoint, the buffer, counters, random streams and the episode
+/// under way come back so that the resumed run makes exactly the grasp the killed run made
+/// first after the checkpoint, and training continues to the end.
 #[test]
 fn resume_after_a_kill_loses_nothing_saved() {
     let run = dir("resume");
@@ -53,26 +56,27 @@ fn resume_after_a_kill_loses_nothing_saved() {
     }
     t.evaluate(3).unwrap();
     t.checkpoint().unwrap();
-    let w1 = q1_weights(&t);
-    let opt_step = t.agent.opt1.step;
-    for _ in 0..3 {
-        t.step().unwrap(); // these grasps are lost by the kill
-    }
+    let saved = agent_state(&t.agent);
+    // These grasps and this evaluation are lost by the kill.
+    let lost: Vec<_> = (0..3).map(|_| t.step().unwrap()).collect();
+    assert!(lost[0].loss.is_some(), "the first lost grasp takes an SGD step, so the buffer and optimiser matter");
+    t.evaluate(3).unwrap();
     drop(t);
     assert_eq!(lines(&run.join("grasps.jsonl")), 11);
+    assert_eq!(lines(&run.join("metrics.jsonl")), 2);
     let mut r = Trainer::resume(&run, Device::Cpu).unwrap();
     assert_eq!(r.grasps_done(), 8);
-    assert_eq!(lines(&run.join("grasps.jsonl")), 8, "log cut back to the checkpoint");
+    assert_eq!(lines(&run.join("grasps.jsonl")), 8, "grasp log cut back to the checkpoint");
+    assert_eq!(lines(&run.join("metrics.jsonl")), 1, "metrics cut back to the checkpoint");
     assert_eq!(r.evals().len(), 1);
-    assert_eq!(r.agent.opt1.step, opt_step);
-    let w2 = q1_weights(&r);
-    assert_eq!(w1, w2, "weights restored");
-    // Two resumes from the same checkpoint make the same next grasp.
+    assert!(agent_state(&r.agent) == saved, "q1, q2 and both optimisers restored exactly");
+    // The resumed run repeats the killed run's first lost grasp: same episode, action and
+    // outcome, and the same loss from the same batch and weights.
     let a = r.step().unwrap();
-    drop(r);
-    let mut r = Trainer::resume(&run, Device::Cpu).unwrap();
-    let b = r.step().unwrap();
-    assert_eq!((a.row, a.col, a.angle, a.reward, a.episode), (b.row, b.col, b.angle, b.reward, b.episode));
+    let b = &lost[0];
+    assert_eq!((a.grasp, a.episode, a.row, a.col, a.angle, a.reward), (b.grasp, b.episode, b.row, b.col, b.angle, b.reward));
+    let (la, lb) = (a.loss.unwrap().total, b.loss.unwrap().total);
+    assert!((la - lb).abs() <= 1e-6 * lb.abs().max(1.0), "resumed loss {la} vs the killed run's {lb}");
     while r.grasps_done() < 14 {
         r.step().unwrap();
     }
@@ -161,8 +165,9 @@ fn a_resume_that_cannot_start_over_keeps_the_logs() {
     let _ = std::fs::remove_dir_all(&run);
 }
 
-/// Evaluation-time adaptation changes the networks only within the evaluation: after it the
-/// weights and optimiser are exactly as before.
+/// Evaluation-time adaptation takes `adapt_steps` SGD steps on each failed test grasp and
+/// changes the networks only within the evaluation: after it the weights and optimisers are
+/// exactly as before.
 #[test]
 fn adaptation_during_evaluation_is_undone() {
     let run = dir("adapt");
@@ -171,22 +176,27 @@ fn adaptation_during_evaluation_is_undone() {
     for _ in 0..4 {
         t.step().unwrap();
     }
-    let before = q1_weights(&t);
-    let step = t.agent.opt1.step;
+    let before = agent_state(&t.agent);
     let snap = t.agent.snapshot();
     let mut rng = learner::train::stream(1, 2, 3);
     // One SGD step moves the weights; restoring the snapshot moves them back.
     let mut r2 = learner::train::stream(4, 5, 6);
     let s = learner::replay::Sample { heightmap: vec![0.01; 128 * 128], row: 64, col: 64, angle: 1, reward: 0.0, outcome: None };
     t.agent.sgd_step(&[s.clone(), s], &mut r2).unwrap();
-    assert_ne!(q1_weights(&t), before);
+    assert!(agent_state(&t.agent) != before);
     t.agent.restore(&snap);
-    assert_eq!(q1_weights(&t), before);
+    assert!(agent_state(&t.agent) == before);
     let protocol = learner::train::EvalProtocol { tau: 0.002, adapt_steps: 2, tau_raise: 0.0 };
-    let rate = learner::train::evaluate(&mut t.agent, &mut sim::BinPickingEnv::new(cfg.sim.clone()).unwrap(), 6, 9, &protocol, &mut rng).unwrap().success_rate;
-    assert!((0.0..=1.0).contains(&rate));
-    assert_eq!(q1_weights(&t), before, "adaptation must be undone after the evaluation");
-    assert_eq!(t.agent.opt1.step, step);
+    let grasps = 6;
+    let out = learner::train::evaluate(&mut t.agent, &mut sim::BinPickingEnv::new(cfg.sim.clone()).unwrap(), grasps, 9, &protocol, &mut rng).unwrap();
+    let failures = grasps - (out.success_rate * grasps as f64).round() as usize;
+    assert!(failures > 0, "the check needs a failed test grasp to adapt on (success rate {})", out.success_rate);
+    assert_eq!(out.adapt_sgd_steps, 2 * failures, "2 steps per failed test grasp");
+    assert!(agent_state(&t.agent) == before, "adaptation must be undone after the evaluation");
+    // Without adaptation no step is taken.
+    let plain = learner::train::EvalProtocol { adapt_steps: 0, ..protocol };
+    let out = learner::train::evaluate(&mut t.agent, &mut sim::BinPickingEnv::new(cfg.sim.clone()).unwrap(), 2, 9, &plain, &mut rng).unwrap();
+    assert_eq!(out.adapt_sgd_steps, 0);
     let _ = std::fs::remove_dir_all(&run);
 }
 

@@ -36,8 +36,10 @@ fn episode_hash(seed: u64) -> u64 {
     h
 }
 
-/// Helper run in a child process by `same_seed_same_episode_across_processes`.
+/// Helper run in a child process by `same_seed_same_episode_across_processes` (ignored in
+/// the suite's own run: on its own it checks nothing).
 #[test]
+#[ignore = "a helper that same_seed_same_episode_across_processes runs in a child process"]
 fn determinism_child() {
     if std::env::var("SYMGRASP_DETERMINISM_CHILD").is_ok() {
         println!("EPISODE_HASH={:016x}", episode_hash(42));
@@ -52,7 +54,7 @@ fn same_seed_same_episode_across_processes() {
     let exe = std::env::current_exe().unwrap();
     for _ in 0..2 {
         let out = std::process::Command::new(&exe)
-            .args(["determinism_child", "--exact", "--nocapture", "--test-threads=1"])
+            .args(["determinism_child", "--exact", "--ignored", "--nocapture", "--test-threads=1"])
             .env("SYMGRASP_DETERMINISM_CHILD", "1")
             .output()
             .unwrap();

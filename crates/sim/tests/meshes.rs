@@ -122,6 +122,8 @@ fn bad_meshes_are_reported_with_their_path() {
 fn graspnet_objects_load_and_drop() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/objects/graspnet1b");
     if !dir.is_dir() {
+        // scripts/test.sh sets this where ../shared exists: then a miss is a wrong path.
+        assert!(std::env::var_os("SYMGRASP_SHARED_REQUIRED").is_none(), "../shared is present but {} is not found", dir.display());
         eprintln!("SKIPPED: {} is absent", dir.display());
         return;
     }

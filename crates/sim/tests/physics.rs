@@ -76,13 +76,27 @@ fn pixel(env: &BinPickingEnv, x: f32, y: f32) -> (f32, f32) {
 fn centred_box_is_grasped_and_removed() {
     let mut env = env_with(&[(box_shape(0.03, 0.05, 0.04), Pose::from_translation(Vector::new(0.0, 0.0, 0.02)))]);
     let (r, c) = pixel(&env, 0.0, 0.0);
+    let before = env.observe().clone();
     let out = env.step(GraspAction { row: r, col: c, theta: 0.0 }).unwrap();
     assert!(out.report.success, "{:?}", out.report);
     assert_eq!(out.report.object, Some(1));
     assert_eq!(out.reward, 1.0);
     assert_eq!(env.objects_left(), 0);
     assert_eq!(env.done(), Some(sim::DoneReason::TrayEmpty));
-    assert!(env.observe().heightmap.data.iter().all(|h| *h < 1e-6 || env.observe().ids.data.iter().all(|i| *i == 0)));
+    // Nothing is left in view: no object's id; where the box was, the floor; elsewhere (the
+    // tray's walls) the heights as before the grasp.
+    let obs = env.observe();
+    assert!(obs.ids.data.iter().all(|i| *i == 0), "an object id is still rendered");
+    let mut box_pixels = 0;
+    for ((h, h0), id0) in obs.heightmap.data.iter().zip(&before.heightmap.data).zip(&before.ids.data) {
+        if *id0 != 0 {
+            box_pixels += 1;
+            assert!(*h < 1e-6, "the floor under the removed box reads {h} m");
+        } else {
+            assert!((h - h0).abs() < 1e-6, "a pixel off the box changed from {h0} to {h} m");
+        }
+    }
+    assert!(box_pixels > 100, "the box covered {box_pixels} pixels before the grasp");
 }
 
 #[test]

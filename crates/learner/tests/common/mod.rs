@@ -44,3 +44,24 @@ pub fn q1_weights(t: &Trainer) -> Vec<f32> {
     names.sort();
     names.iter().flat_map(|n| Vec::<f32>::try_from(&v[n].flatten(0, -1)).unwrap()).collect()
 }
+
+/// Everything an SGD step reads and writes: q1's and q2's weights in parameter-name order,
+/// then both optimisers' moments and step counts.
+pub fn agent_state(a: &learner::Agent) -> Vec<f32> {
+    let mut out = vec![];
+    for vs in [a.q1.var_store(), a.q2.var_store()] {
+        let v = vs.variables();
+        let mut names: Vec<_> = v.keys().cloned().collect();
+        names.sort();
+        out.extend(names.iter().flat_map(|n| Vec::<f32>::try_from(&v[n].flatten(0, -1)).unwrap()));
+    }
+    for opt in [&a.opt1, &a.opt2] {
+        let (moments, step) = opt.snapshot();
+        for (m, v) in &moments {
+            out.extend(Vec::<f32>::try_from(&m.flatten(0, -1)).unwrap());
+            out.extend(Vec::<f32>::try_from(&v.flatten(0, -1)).unwrap());
+        }
+        out.push(step as f32);
+    }
+    out
+}
