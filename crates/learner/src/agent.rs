@@ -723,9 +723,10 @@ impl Agent {
         Ok(l2 + self.aux_loss(&q2_out, &ang_t, batch) * self.cfg.agent.aux_outcome_weight)
     }
 
-    /// Refuses a batch the losses cannot use, before any tensor is built from it: libtorch
-    /// would abort the process on a heightmap of the wrong size or an index off the image,
-    /// and NaN heights would poison both networks' weights through one Adam step.
+    /// Refuses a batch the losses cannot use, before any tensor is built from it: a heightmap
+    /// of the wrong size or an index off the image would panic inside tch (a crash, not an
+    /// error the caller can report), and NaN heights would poison both networks' weights
+    /// through one Adam step.
     fn check_batch(&self, batch: &[Sample]) -> Result<()> {
         let (n, angles) = (self.side, self.angles());
         if batch.is_empty() {

@@ -351,8 +351,8 @@ fn crop_check_redraws_pixels_with_nothing_in_their_crop() {
     assert!(on <= 2, "with the check the floor pixel is redrawn, yet took {on} of 200");
 }
 
-/// A batch the losses cannot use is refused by name before any tensor is built (libtorch
-/// would abort the process on a wrong size or an index off the image), and a refused SGD step
+/// A batch the losses cannot use is refused by name before any tensor is built (tch would
+/// panic on a wrong size or an index off the image), and a refused SGD step
 /// leaves both networks and optimisers untouched (NaN heights would poison the weights).
 #[test]
 fn bad_batches_are_refused_by_name_and_change_nothing() {
