@@ -100,6 +100,15 @@ fn damaged_checkpoints_are_refused_by_name() {
     let e = Trainer::resume(&run, Device::Cpu).err().unwrap().to_string();
     assert!(e.contains("q1.safetensors"), "{e}");
     std::fs::write(&q1, &bytes).unwrap();
+    // A buffer of another view (16-px heightmaps) is refused before its first SGD step.
+    let buffer = run.join("checkpoint/buffer.safetensors");
+    let saved_buffer = std::fs::read(&buffer).unwrap();
+    let mut small = learner::replay::ReplayBuffer::new(10);
+    small.push(learner::replay::Grasp { heightmap: vec![0.0; 16 * 16], side: 16, row: 8, col: 8, angle: 1, reward: 1.0, outcome: None }, &[]);
+    tch::Tensor::write_safetensors(&small.to_tensors(), &buffer).unwrap();
+    let e = Trainer::resume(&run, Device::Cpu).err().unwrap().to_string();
+    assert!(e.contains("buffer.safetensors") && e.contains("16-px heightmap, the run's view is 128 px"), "{e}");
+    std::fs::write(&buffer, &saved_buffer).unwrap();
     let saved_state = std::fs::read(run.join("checkpoint/state.json")).unwrap();
     std::fs::write(run.join("checkpoint/state.json"), "{ not json").unwrap();
     let e = Trainer::resume(&run, Device::Cpu).err().unwrap().to_string();
