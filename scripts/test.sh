@@ -63,10 +63,12 @@ for _ in $(seq 1 3600); do
   kill -0 "$train_pid" 2>/dev/null || break
   sleep 0.5
 done
-# A run that ended before the kill would leave the resume untested.
-kill -0 "$train_pid" 2>/dev/null || { echo "train: the run ended before it could be killed" >&2; exit 1; }
-kill -9 "$train_pid" || { echo "train: the run ended before it could be killed" >&2; exit 1; }
-wait "$train_pid" 2>/dev/null || true
+kill -9 "$train_pid" 2>/dev/null || true
+# Only a run that SIGKILL ended (status 137) tests the resume: one that had ended by itself
+# before the kill would leave it untested.
+train_rc=0
+wait "$train_pid" 2>/dev/null || train_rc=$?
+[ "$train_rc" = 137 ] || { echo "train: the run was not killed mid-way (exit status $train_rc)" >&2; exit 1; }
 test -f "$run_dir/checkpoint/state.json" || { echo "train: no checkpoint before the kill" >&2; exit 1; }
 # The grasps the checkpoint counts must come through the resume unchanged (their lines carry
 # timings, so a run that started over would rewrite them).

@@ -444,11 +444,9 @@ impl Agent {
     /// paper uses one for both; `agent.train_angle_tau` sets the second in training).
     pub fn select_tempered<R: Rng>(&mut self, heightmap: &[f32], mask: &Grid<bool>, tau: f64, angle_tau: f64, random: bool, rng: &mut R) -> Result<Choice> {
         let n = self.side;
-        if heightmap.len() != n * n || mask.rows != n || mask.cols != n {
-            return Err(LearnError::Input(format!("heightmap and mask must be {n}×{n}, got {} heights and a {}×{} mask", heightmap.len(), mask.rows, mask.cols)));
-        }
-        if heightmap.iter().any(|v| !v.is_finite()) {
-            return Err(LearnError::Input("heightmap holds NaN or infinite values".into()));
+        self.check_heightmap(heightmap).map_err(LearnError::Input)?;
+        if mask.rows != n || mask.cols != n {
+            return Err(LearnError::Input(format!("the mask must be {n}×{n}, got {}×{}", mask.rows, mask.cols)));
         }
         let region: Vec<(usize, usize)> = (self.border..n - self.border)
             .flat_map(|r| (self.border..n - self.border).map(move |c| (r, c)))
@@ -723,6 +721,19 @@ impl Agent {
         Ok(l2 + self.aux_loss(&q2_out, &ang_t, batch) * self.cfg.agent.aux_outcome_weight)
     }
 
+    /// What is wrong with a heightmap the networks are to see, if anything: its size, or NaN
+    /// or infinite heights. Shared by choices (`select_tempered`) and SGD (`check_batch`).
+    fn check_heightmap(&self, heightmap: &[f32]) -> std::result::Result<(), String> {
+        let n = self.side;
+        if heightmap.len() != n * n {
+            return Err(format!("heightmap has {} heights, not {n}×{n}", heightmap.len()));
+        }
+        if heightmap.iter().any(|v| !v.is_finite()) {
+            return Err("heightmap holds NaN or infinite values".into());
+        }
+        Ok(())
+    }
+
     /// Refuses a batch the losses cannot use, before any tensor is built from it: a heightmap
     /// of the wrong size or an index off the image would panic inside tch (a crash, not an
     /// error the caller can report), and NaN heights would poison both networks' weights
@@ -734,11 +745,8 @@ impl Agent {
         }
         for (i, s) in batch.iter().enumerate() {
             let bad = |what: String| Err(LearnError::Input(format!("batch sample {i}: {what}")));
-            if s.heightmap.len() != n * n {
-                return bad(format!("heightmap has {} heights, not {n}×{n}", s.heightmap.len()));
-            }
-            if s.heightmap.iter().any(|v| !v.is_finite()) {
-                return bad("heightmap holds NaN or infinite values".into());
+            if let Err(what) = self.check_heightmap(&s.heightmap) {
+                return bad(what);
             }
             if s.row >= n || s.col >= n || s.angle >= angles {
                 return bad(format!("action (row {}, col {}, angle {}) outside the {n}×{n} image or {angles} angles", s.row, s.col, s.angle));

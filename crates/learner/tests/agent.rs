@@ -581,7 +581,7 @@ fn replay_prioritises_the_newest_failure() {
     assert!(err.contains("outcome code 7"), "{err}");
     // Corrupt values are refused by name, not read into grasps that would index off the image.
     let spoil = |name: &str, f: &dyn Fn(&Tensor) -> Tensor| -> String {
-        let named: Vec<_> = buf.to_tensors().into_iter().map(|(n, t)| if n == name { let t2 = f(&t); (n, t2) } else { (n, t) }).collect();
+        let named: Vec<_> = buf.to_tensors().into_iter().map(|(n, t)| if n == name { (n, f(&t)) } else { (n, t) }).collect();
         ReplayBuffer::from_tensors(&named).unwrap_err()
     };
     let e = spoil("entry_augments", &|t| t.fill(17.0));

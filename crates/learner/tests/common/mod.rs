@@ -37,24 +37,24 @@ pub fn dir(name: &str) -> PathBuf {
     d
 }
 
-/// Every q1 weight, in parameter-name order.
-pub fn q1_weights(t: &Trainer) -> Vec<f32> {
-    let v = t.agent.q1.var_store().variables();
+/// Every variable of a network, in parameter-name order.
+fn sorted_values(vs: &tch::nn::VarStore) -> Vec<f32> {
+    let v = vs.variables();
     let mut names: Vec<_> = v.keys().cloned().collect();
     names.sort();
     names.iter().flat_map(|n| Vec::<f32>::try_from(&v[n].flatten(0, -1)).unwrap()).collect()
 }
 
+/// Every q1 weight, in parameter-name order.
+pub fn q1_weights(t: &Trainer) -> Vec<f32> {
+    sorted_values(t.agent.q1.var_store())
+}
+
 /// Everything an SGD step reads and writes: q1's and q2's weights in parameter-name order,
 /// then both optimisers' moments and step counts.
 pub fn agent_state(a: &learner::Agent) -> Vec<f32> {
-    let mut out = vec![];
-    for vs in [a.q1.var_store(), a.q2.var_store()] {
-        let v = vs.variables();
-        let mut names: Vec<_> = v.keys().cloned().collect();
-        names.sort();
-        out.extend(names.iter().flat_map(|n| Vec::<f32>::try_from(&v[n].flatten(0, -1)).unwrap()));
-    }
+    let mut out = sorted_values(a.q1.var_store());
+    out.extend(sorted_values(a.q2.var_store()));
     for opt in [&a.opt1, &a.opt2] {
         let (moments, step) = opt.snapshot();
         for (m, v) in &moments {
