@@ -18,6 +18,9 @@ if [ -d "$ROOT/../shared" ]; then
 else
   echo "../shared is absent: the tests that read it skip"
 fi
+# cargo's first rustc probe reads /dev/null as Rust source: where /dev/null is a plain file that
+# still holds text (the set-up empties it when it can), say so instead of failing in rustc.
+[ ! -s /dev/null ] || { echo "test: /dev/null is a plain file holding text, which cargo's rustc probe would compile; empty it (: > /dev/null)" >&2; exit 1; }
 cargo test --release --workspace "$@" 2>&1 | tee "$log"
 # the command contract other checks rely on
 "$ROOT/symgrasp" equi check --json > /dev/null
