@@ -71,14 +71,25 @@ impl Precision {
     /// than f32. Read once per process: the `fast` preset asks every time it is built.
     pub fn cpu_has_native_bf16() -> bool {
         static NATIVE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        *NATIVE.get_or_init(|| {
-            std::fs::read_to_string("/proc/cpuinfo")
-                .map(|s| {
-                    s.lines().any(|l| l.starts_with("flags") && l.split_whitespace().any(|f| f == "amx_bf16" || f == "avx512_bf16"))
-                })
-                .unwrap_or(false)
-        })
+        *NATIVE.get_or_init(|| cpu_flags_include(&["amx_bf16", "avx512_bf16"]))
     }
+
+    /// Whether the CPU has AMX-BF16 tiles (Intel Sapphire Rapids and later), the one kind of
+    /// CPU where `fast`'s bf16 training grasp was measured inside the 1 s budget at the
+    /// paper's k = 10 L1'' pixels (690 ms, stop 17); with AVX-512 BF16 alone it is over it
+    /// (1.6–1.8 s on a Zen 4, stop 35; 1.29 s on a Zen 5, stop 52).
+    pub fn cpu_has_amx_bf16() -> bool {
+        static AMX: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *AMX.get_or_init(|| cpu_flags_include(&["amx_bf16"]))
+    }
+}
+
+/// Whether any `flags` line of /proc/cpuinfo names one of `wanted` (false where the file
+/// cannot be read, e.g. off Linux: the f32 path is the safe one).
+fn cpu_flags_include(wanted: &[&str]) -> bool {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .map(|s| s.lines().any(|l| l.starts_with("flags") && l.split_whitespace().any(|f| wanted.contains(&f))))
+        .unwrap_or(false)
 }
 
 /// Whether a layer is built with a steerable basis or as a plain exported convolution.

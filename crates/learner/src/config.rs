@@ -150,7 +150,8 @@ pub struct AgentConfig {
     /// grasps (stops 46–48, `fast`, 6 seeds): +0.025 ± 0.029 on 500 test grasps against 10
     /// throughout (+0.015 ± 0.033 on the runs' own 200), training success over grasps
     /// 301–600 +0.081 ± 0.031 (up at 6 of 6), the SGD step 28–31 % shorter after grasp 150
-    /// in f32; so `fast` carries it in f32 (stop 48), and is empty in bf16, `lite` and `paper`.
+    /// in f32; so `fast` carries it in f32 (stop 48) and, since stop 52, wherever the CPU lacks AMX;
+    /// it is empty in `fast` with AMX, `lite` and `paper`.
     pub boltzmann_pixels_schedule: Vec<PixelsStep>,
     /// Where L1'' draws its pixels: the whole action region (the original) or only the action
     /// mask (heights above 5 mm dilated by 4 px, the simulator's default mask), where the agent acts.
@@ -512,15 +513,17 @@ impl LearnerConfig {
                 loss: LossKind::CrossEntropy,
                 boltzmann_region: BoltzmannRegion::Mask,
                 prioritise_failures: 0,
-                // In f32 (no native bf16), where `fast`'s grasp costs 3–4 s against the 1 s
-                // budget: the paper's k = 10 L1'' pixels for the first 150 grasps, then 3,
-                // whose no-gradient q2 pass over 24 crops in place of 80 takes 28–31 % off the
-                // SGD step. Against 10 throughout over 6 seeds to 600 grasps (stops 45–48,
-                // docs/experiments.md): +0.025 ± 0.029 on 500 test grasps at 600, training
-                // success over grasps 301–600 +0.081 ± 0.031 (up at 6 of 6), the first 150
-                // grasps bit for bit 10's. In bf16 `fast` meets the budget at 10, and its
-                // figures past 150 grasps were measured there.
-                boltzmann_pixels_schedule: if precision == Precision::F32 { vec![PixelsStep { from: 150, pixels: 3 }] } else { Vec::new() },
+                // Wherever `fast`'s grasp at 10 is over the 1 s budget (every CPU without AMX:
+                // 3–4 s in f32 on AVX2, 1.29 s in bf16 on a Zen 5 with AVX-512 BF16, stop 52):
+                // the paper's k = 10 L1'' pixels for the first 150 grasps, then 3, whose
+                // no-gradient q2 pass over 24 crops in place of 80 takes 28–31 % off the SGD
+                // step (0.94 s per grasp on that Zen 5). Against 10 throughout over 6 seeds to
+                // 600 grasps in f32 (stops 45–48, docs/experiments.md): +0.025 ± 0.029 on 500
+                // test grasps at 600, training success over grasps 301–600 +0.081 ± 0.031 (up
+                // at 6 of 6), the first 150 grasps bit for bit 10's. With AMX `fast` meets the
+                // budget at 10 (690 ms, stop 17), and its figures past 150 grasps were measured
+                // there.
+                boltzmann_pixels_schedule: if Precision::cpu_has_amx_bf16() { Vec::new() } else { vec![PixelsStep { from: 150, pixels: 3 }] },
                 ..AgentConfig::default()
             },
             train: TrainConfig::default(),

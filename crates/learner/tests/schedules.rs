@@ -130,15 +130,18 @@ fn pixel_schedules_out_of_order_are_refused_and_steps_apply_from_their_grasp() {
     assert!(e.contains("unknown field `k`") && e.contains("`pixels`"), "{e}");
 }
 
-/// `fast` in f32 hands L1'' from 10 to 3 pixels at 150 grasps and in bf16 keeps 10; `lite`
+/// `fast` hands L1'' from 10 to 3 pixels at 150 grasps wherever the CPU lacks AMX (f32, or
+/// bf16 on AVX-512 BF16) and with AMX keeps 10; `lite`
 /// (3 throughout) carries no schedule; a learner config that sets `boltzmann_pixels` alone
 /// means that k throughout, and one that also gives a schedule keeps it.
 #[test]
 fn fast_hands_over_in_f32_and_a_k_set_alone_holds_throughout() {
     use equi::Precision;
     let fast = LearnerConfig::fast();
-    let want = if fast.precision == Precision::F32 { vec![PixelsStep { from: 150, pixels: 3 }] } else { Vec::new() };
-    assert_eq!(fast.agent.boltzmann_pixels_schedule, want, "precision {:?}", fast.precision);
+    let amx = Precision::cpu_has_amx_bf16();
+    let want = if amx { Vec::new() } else { vec![PixelsStep { from: 150, pixels: 3 }] };
+    assert_eq!(fast.agent.boltzmann_pixels_schedule, want, "precision {:?}, AMX {amx}", fast.precision);
+    assert!(!amx || fast.precision == Precision::Bf16, "a CPU with AMX computes `fast` in bf16");
     assert_eq!(fast.agent.boltzmann_pixels, 10);
     fast.validate(128).unwrap();
     let lite = LearnerConfig::lite();
