@@ -77,7 +77,7 @@ impl Precision {
     /// Whether the CPU has AMX-BF16 tiles (Intel Sapphire Rapids and later), the one kind of
     /// CPU where `fast`'s bf16 training grasp was measured inside the 1 s budget at the
     /// paper's k = 10 L1'' pixels (690 ms, stop 17); with AVX-512 BF16 alone it is over it
-    /// (1.6–1.8 s on a Zen 4, stop 35; 1.29 s on a Zen 5, stop 52).
+    /// (1.6–1.8 s on a Zen 4, stop 35; a median 1.25 s on a Zen 5, stop 52).
     pub fn cpu_has_amx_bf16() -> bool {
         static AMX: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
         *AMX.get_or_init(|| cpu_flags_include(&["amx_bf16"]))

@@ -514,10 +514,11 @@ impl LearnerConfig {
                 boltzmann_region: BoltzmannRegion::Mask,
                 prioritise_failures: 0,
                 // Wherever `fast`'s grasp at 10 is over the 1 s budget (every CPU without AMX:
-                // 3–4 s in f32 on AVX2, 1.29 s in bf16 on a Zen 5 with AVX-512 BF16, stop 52):
-                // the paper's k = 10 L1'' pixels for the first 150 grasps, then 3, whose
-                // no-gradient q2 pass over 24 crops in place of 80 takes 28–31 % off the SGD
-                // step (0.94 s per grasp on that Zen 5). Against 10 throughout over 6 seeds to
+                // 3–4 s in f32 on AVX2, 1.6–1.8 s in bf16 on a Zen 4 and a median 1.25 s on a
+                // Zen 5 with AVX-512 BF16, stops 35 and 52): the paper's k = 10 L1'' pixels for
+                // the first 150 grasps, then 3, whose no-gradient q2 pass over 24 crops in place
+                // of 80 takes 28–31 % off the SGD step (a median 0.92 s per grasp on that Zen 5,
+                // 0.77× 10's side by side). Against 10 throughout over 6 seeds to
                 // 600 grasps in f32 (stops 45–48, docs/experiments.md): +0.025 ± 0.029 on 500
                 // test grasps at 600, training success over grasps 301–600 +0.081 ± 0.031 (up
                 // at 6 of 6), the first 150 grasps bit for bit 10's. With AMX `fast` meets the
