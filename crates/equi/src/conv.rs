@@ -70,8 +70,8 @@ impl Precision {
     /// docs/experiments.md stop 35); elsewhere (AVX2) bf16 is emulated, several times slower
     /// than f32. Read once per process: the `fast` preset asks every time it is built.
     pub fn cpu_has_native_bf16() -> bool {
-        static NATIVE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        *NATIVE.get_or_init(|| cpu_flags_include(&["amx_bf16", "avx512_bf16"]))
+        let flags = cpu_bf16_flags();
+        flags.amx || flags.avx512
     }
 
     /// Whether the CPU has AMX-BF16 tiles (Intel Sapphire Rapids and later), the one kind of
@@ -79,17 +79,26 @@ impl Precision {
     /// paper's k = 10 L1'' pixels (690 ms, stop 17); with AVX-512 BF16 alone it is over it
     /// (1.6–1.8 s on a Zen 4, stop 35; a median 1.25 s on a Zen 5, stop 52).
     pub fn cpu_has_amx_bf16() -> bool {
-        static AMX: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        *AMX.get_or_init(|| cpu_flags_include(&["amx_bf16"]))
+        cpu_bf16_flags().amx
     }
 }
 
-/// Whether any `flags` line of /proc/cpuinfo names one of `wanted` (false where the file
+/// The CPU's bf16 instruction sets, as the `flags` lines of /proc/cpuinfo name them.
+#[derive(Clone, Copy)]
+struct Bf16Flags {
+    amx: bool,
+    avx512: bool,
+}
+
+/// /proc/cpuinfo read once per process for both questions above (neither flag where the file
 /// cannot be read, e.g. off Linux: the f32 path is the safe one).
-fn cpu_flags_include(wanted: &[&str]) -> bool {
-    std::fs::read_to_string("/proc/cpuinfo")
-        .map(|s| s.lines().any(|l| l.starts_with("flags") && l.split_whitespace().any(|f| wanted.contains(&f))))
-        .unwrap_or(false)
+fn cpu_bf16_flags() -> Bf16Flags {
+    static FLAGS: std::sync::OnceLock<Bf16Flags> = std::sync::OnceLock::new();
+    *FLAGS.get_or_init(|| {
+        let text = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+        let has = |name: &str| text.lines().any(|l| l.starts_with("flags") && l.split_whitespace().any(|f| f == name));
+        Bf16Flags { amx: has("amx_bf16"), avx512: has("avx512_bf16") }
+    })
 }
 
 /// Whether a layer is built with a steerable basis or as a plain exported convolution.

@@ -135,7 +135,7 @@ fn pixel_schedules_out_of_order_are_refused_and_steps_apply_from_their_grasp() {
 /// (3 throughout) carries no schedule; a learner config that sets `boltzmann_pixels` alone
 /// means that k throughout, and one that also gives a schedule keeps it.
 #[test]
-fn fast_hands_over_in_f32_and_a_k_set_alone_holds_throughout() {
+fn fast_hands_over_without_amx_and_a_k_set_alone_holds_throughout() {
     use equi::Precision;
     let fast = LearnerConfig::fast();
     let amx = Precision::cpu_has_amx_bf16();
