@@ -263,6 +263,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
                 "last_object_attempts": out.last_object_attempts,
                 "last_object_success": out.last_object_success(),
                 "adapt_sgd_steps": out.adapt_sgd_steps,
+                "objects": out.objects,
             })
         );
     } else {
@@ -279,6 +280,17 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         }
         if args.adapt_steps > 0 {
             println!("adaptation: {} SGD steps over the failures, undone at the end", out.adapt_sgd_steps);
+        }
+        // The objects that cost the most, where a researcher looks first.
+        for t in out.objects.iter().filter(|t| t.attempts > t.successes).take(5) {
+            println!(
+                "  {}: {} of {} attempts failed ({} of {} alone in the tray)",
+                t.name,
+                t.attempts - t.successes,
+                t.attempts,
+                t.alone_attempts - t.alone_successes,
+                t.alone_attempts
+            );
         }
     }
     Ok(())

@@ -479,8 +479,42 @@ impl EvalProtocol {
     }
 }
 
+/// Test grasps at one object (by its mesh or shape name), over an evaluation.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ObjectTally {
+    pub name: String,
+    pub attempts: usize,
+    pub successes: usize,
+    /// Of them, the attempts made with this object alone in the tray, and their successes.
+    pub alone_attempts: usize,
+    pub alone_successes: usize,
+}
+
+/// The object a test grasp was aimed at: the one it lifted, else the one under the chosen
+/// pixel in the id image, else the nearest one within `AIM_RADIUS_PX` (the action mask is
+/// dilated, so a grasp may be centred beside an object); None on bare floor.
+fn aimed_object(env: &BinPickingEnv, row: usize, col: usize) -> Option<String> {
+    let ids = &env.observe().ids;
+    let mut best: Option<(i64, u16)> = None;
+    for dr in -AIM_RADIUS_PX..=AIM_RADIUS_PX {
+        for dc in -AIM_RADIUS_PX..=AIM_RADIUS_PX {
+            if let Some(&id) = ids.get_checked(row as i64 + dr, col as i64 + dc) {
+                let d = dr * dr + dc * dc;
+                if id != 0 && best.is_none_or(|(bd, _)| d < bd) {
+                    best = Some((d, id));
+                }
+            }
+        }
+    }
+    let id = best?.1;
+    env.scene().objects.iter().find(|o| o.id == id).map(|o| o.name.clone())
+}
+
+/// How far from the chosen pixel a test grasp's target object is looked for, pixels.
+const AIM_RADIUS_PX: i64 = 8;
+
 /// What an evaluation measured.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct EvalOutcome {
     pub success_rate: f64,
     pub mean_reward: f64,
@@ -493,6 +527,9 @@ pub struct EvalOutcome {
     /// SGD steps taken by evaluation-time adaptation (`adapt_steps` per failed test grasp;
     /// 0 without it), all undone when the evaluation ends.
     pub adapt_sgd_steps: usize,
+    /// The test grasps by the object they were aimed at, most failures first (grasps on bare
+    /// floor under the name "(floor)").
+    pub objects: Vec<ObjectTally>,
 }
 
 impl EvalOutcome {
@@ -501,6 +538,9 @@ impl EvalOutcome {
         (self.last_object_attempts > 0).then(|| self.last_object_successes as f64 / self.last_object_attempts as f64)
     }
 }
+
+/// The name under which test grasps on bare floor are tallied.
+pub const FLOOR: &str = "(floor)";
 
 /// Two failed grasps this close (pixels, in both row and column) count as the same attempt.
 pub const REPEAT_PX: usize = 4;
@@ -528,6 +568,7 @@ fn evaluate_choices(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, s
     let (mut succ, mut reward) = (0usize, 0.0f64);
     let (mut alone, mut alone_succ) = (0usize, 0usize);
     let mut adapted = 0usize;
+    let mut tallies: Vec<ObjectTally> = Vec::new();
     let mut streak = FailureStreak::new(protocol);
     let mut episode = 0u64;
     env.reset(episode_seed(seed, EVAL_EPISODES, episode))?;
@@ -542,7 +583,20 @@ fn evaluate_choices(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, s
         let mask = agent.mask_of(&obs.heightmap, env.view());
         let c = agent.select(&hm, &mask, streak.tau, false, rng)?;
         let last_object = env.objects_left() == 1;
+        let under = aimed_object(env, c.row, c.col);
         let out = env.step(c.action())?;
+        let name = out.report.object_name.clone().or(under).unwrap_or_else(|| FLOOR.to_string());
+        let tally = match tallies.iter().position(|t: &ObjectTally| t.name == name) {
+            Some(i) => &mut tallies[i],
+            None => {
+                tallies.push(ObjectTally { name, attempts: 0, successes: 0, alone_attempts: 0, alone_successes: 0 });
+                tallies.last_mut().expect("just pushed")
+            }
+        };
+        tally.attempts += 1;
+        tally.successes += out.report.success as usize;
+        tally.alone_attempts += last_object as usize;
+        tally.alone_successes += (last_object && out.report.success) as usize;
         succ += out.report.success as usize;
         if last_object {
             alone += 1;
@@ -571,6 +625,7 @@ fn evaluate_choices(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, s
         agent.restore(snap);
     }
     let n = grasps.max(1) as f64;
+    tallies.sort_by(|a, b| (b.attempts - b.successes).cmp(&(a.attempts - a.successes)).then(b.attempts.cmp(&a.attempts)).then(a.name.cmp(&b.name)));
     Ok(EvalOutcome {
         success_rate: succ as f64 / n,
         mean_reward: reward / n,
@@ -578,6 +633,7 @@ fn evaluate_choices(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, s
         last_object_attempts: alone,
         last_object_successes: alone_succ,
         adapt_sgd_steps: adapted,
+        objects: tallies,
     })
 }
 

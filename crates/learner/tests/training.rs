@@ -210,7 +210,8 @@ fn adaptation_during_evaluation_is_undone() {
 }
 
 /// Evaluations count the test grasps made with one object left: with one object dropped every
-/// test grasp is one of them, and with six and two grasps none is.
+/// test grasp is one of them, and with six and two grasps none is. The per-object tallies
+/// agree with both.
 #[test]
 fn evaluation_counts_the_grasps_at_the_last_object() {
     let run = dir("lastobj");
@@ -224,9 +225,21 @@ fn evaluation_counts_the_grasps_at_the_last_object() {
     assert_eq!(out.last_object_attempts, 6);
     assert_eq!(out.last_object_successes as f64, (out.success_rate * 6.0).round());
     assert_eq!(out.last_object_success(), Some(out.success_rate));
+    // The per-object tallies add up to the totals, and with one object in the tray every
+    // grasp at an object is at one alone.
+    let tallied = |out: &learner::train::EvalOutcome| {
+        let sum = |f: fn(&learner::train::ObjectTally) -> usize| out.objects.iter().map(f).sum::<usize>();
+        (sum(|t| t.attempts), sum(|t| t.successes), sum(|t| t.alone_attempts), sum(|t| t.alone_successes))
+    };
+    assert_eq!(tallied(&out), (6, out.last_object_successes, 6, out.last_object_successes));
+    assert!(out.objects.iter().all(|t| t.alone_attempts == t.attempts), "{:?}", out.objects);
     cfg.sim.objects.count = 6;
     let out = learner::train::evaluate(&mut agent, &mut sim::BinPickingEnv::new(cfg.sim.clone()).unwrap(), 2, 9, &protocol, &mut rng).unwrap();
     assert_eq!((out.last_object_attempts, out.last_object_success()), (0, None));
+    let successes = (out.success_rate * 2.0).round() as usize;
+    assert_eq!(tallied(&out), (2, successes, 0, 0));
+    let failed: Vec<usize> = out.objects.iter().map(|t| t.attempts - t.successes).collect();
+    assert!(failed.windows(2).all(|w| w[0] >= w[1]), "most failures first: {:?}", out.objects);
     let _ = std::fs::remove_dir_all(&run);
 }
 

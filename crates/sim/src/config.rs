@@ -174,6 +174,21 @@ impl Default for DropConfig {
     }
 }
 
+/// How a grasp attempt is judged once the lift and hold are over.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "rule")]
+pub enum SuccessRule {
+    /// The object that rose the most, if it rose more than `gripper.success_rise`: the paper's
+    /// "lifted more than 0.1 m above the table".
+    Rise,
+    /// The original code's test (original-implementation.md §1.7, step 6): the first object
+    /// with at least `min_contacts` contact points against the fingers is held, and the
+    /// original then carries it away rigidly whatever its height. An object that pivots down
+    /// in the fingers but stays between them counts. The original lifts 10 cm with no hold
+    /// (`lift_height = 0.10`, `hold_s = 0.0`) and counts 2 contact points.
+    Held { min_contacts: usize },
+}
+
 /// How the grasp height comes from the heightmap (the agent outputs only x, y, θ).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "rule")]
@@ -214,8 +229,11 @@ pub struct GripperConfig {
     pub lift_height: f32,
     pub lift_speed: f32,
     pub hold_s: f32,
-    /// An object counts as grasped once it has risen this much.
+    /// An object counts as grasped once it has risen this much (the rise rule).
     pub success_rise: f32,
+    /// How a grasp is judged after the lift: by how far an object rose (the default) or, as
+    /// the original code does, by whether the fingers still hold one.
+    pub success: SuccessRule,
     pub z_rule: ZRule,
     /// Torsional friction of the finger pads, as the lever of a soft-finger contact, metres:
     /// each finger resists the held object's turning about the closing axis with up to
@@ -246,6 +264,7 @@ impl Default for GripperConfig {
             lift_speed: 0.3,
             hold_s: 0.25,
             success_rise: 0.1,
+            success: SuccessRule::Rise,
             z_rule: ZRule::Patch { half: 2, offset: 0.03, min: 0.004 },
             pad_torsion_radius: 0.003,
         }
@@ -383,6 +402,11 @@ impl SimConfig {
         positive_up_to("gripper.lift_speed", g.lift_speed, 100.0)?;
         finite_in("gripper.hold_s", g.hold_s, 0.0, 60.0)?;
         positive_up_to("gripper.success_rise", g.success_rise, 10.0)?;
+        if let SuccessRule::Held { min_contacts } = g.success {
+            if !(1..=64).contains(&min_contacts) {
+                return bad(format!("gripper.success: min_contacts {min_contacts} must be in 1..=64"));
+            }
+        }
         let (offset, min) = match g.z_rule {
             ZRule::Patch { half, offset, min } => {
                 if half > 32 {

@@ -6,7 +6,7 @@ use rapier3d::prelude::*;
 use serde::Serialize;
 use std::collections::BTreeSet;
 
-use crate::config::ZRule;
+use crate::config::{SuccessRule, ZRule};
 use crate::grid::Grid;
 use crate::gripper::Gripper;
 use crate::scene::Scene;
@@ -63,6 +63,23 @@ fn touch_report(scene: &Scene, objects: &mut BTreeSet<u16>, tray: &mut bool) {
             }
         }
     }
+}
+
+/// A contact point this close or closer counts for the held rule, metres.
+const HELD_CONTACT_MARGIN: f32 = 0.001;
+
+/// Contact points between the fingers and a collider, over both fingers: the original's
+/// `getContactPoints(robot, object)`, the points of the contact manifolds. Why not the
+/// solver's active contacts: at the top of the lift they are often empty for an object that
+/// hangs firmly between the pads (its manifold points are there, at penetration depth).
+fn finger_contacts(scene: &Scene, collider: ColliderHandle) -> usize {
+    scene
+        .gripper
+        .finger_colliders
+        .iter()
+        .filter_map(|&f| scene.world.narrow_phase.contact_pair(f, collider))
+        .map(|p| p.manifolds().iter().map(|m| m.points.iter().filter(|c| c.dist <= HELD_CONTACT_MARGIN).count()).sum::<usize>())
+        .sum()
 }
 
 /// The finger pads' torsional friction (`GripperConfig::pad_torsion_radius`), while the
@@ -207,6 +224,7 @@ impl Scene {
         // Lift, unless the fingers closed on nothing.
         let closed_empty = last < 2e-3;
         let closed_on: Vec<Rotation> = self.objects.iter().map(|o| *self.world.bodies[o.body].rotation()).collect();
+        let mut held = None;
         if !closed_empty {
             let mut twist = PadTwist::grip(self);
             let lift_steps = (g.lift_height / g.lift_speed * hz).ceil() as usize;
@@ -217,19 +235,29 @@ impl Scene {
                 self.step();
                 twist.release_lost(self);
             }
+            if let SuccessRule::Held { min_contacts } = g.success {
+                held = (0..self.objects.len()).find(|&i| finger_contacts(self, self.objects[i].collider) >= min_contacts);
+            }
             twist.release(self);
         }
 
-        // Success: the object that rose the most, if it rose enough. It leaves the scene.
-        let mut best: Option<(usize, f32)> = None;
-        for (i, o) in self.objects.iter().enumerate() {
-            let rise = self.world.bodies[o.body].translation().z - before[i];
-            if rise > g.success_rise && best.is_none_or(|(_, r)| rise > r) {
-                best = Some((i, rise));
+        // Success: by the rise rule the object that rose the most, if it rose enough; by the
+        // held rule the first one the fingers hold. It leaves the scene.
+        let chosen = match g.success {
+            SuccessRule::Rise => {
+                let mut best: Option<(usize, f32)> = None;
+                for (i, o) in self.objects.iter().enumerate() {
+                    let rise = self.world.bodies[o.body].translation().z - before[i];
+                    if rise > g.success_rise && best.is_none_or(|(_, r)| rise > r) {
+                        best = Some((i, rise));
+                    }
+                }
+                best.map(|(i, _)| i)
             }
-        }
-        let turn_while_held = best.map(|(i, _)| closed_on[i].angle_between(*self.world.bodies[self.objects[i].body].rotation()));
-        let lifted = best.map(|(i, _)| self.remove_object(i));
+            SuccessRule::Held { .. } => held,
+        };
+        let turn_while_held = chosen.map(|i| closed_on[i].angle_between(*self.world.bodies[self.objects[i].body].rotation()));
+        let lifted = chosen.map(|i| self.remove_object(i));
         self.park_gripper();
         let settle_max = self.config.physics.settle_max_attempt_s;
         self.settle(settle_max);

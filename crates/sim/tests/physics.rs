@@ -99,6 +99,43 @@ fn centred_box_is_grasped_and_removed() {
     assert!(box_pixels > 100, "the box covered {box_pixels} pixels before the grasp");
 }
 
+/// The original code's success test (`gripper.success = {rule = "held"}`): after the lift the
+/// fingers must still hold the object. A box between the pads is held and removed; the same
+/// grasp with frictionless pads and object closes on the box, which then slides out on the way
+/// up: it is judged a failure, so the rule is not "the fingers closed on something".
+#[test]
+fn the_held_rule_counts_an_object_still_between_the_fingers() {
+    let held_cfg = |frictionless: bool| {
+        let mut c = SimConfig::default();
+        c.gripper.success = sim::config::SuccessRule::Held { min_contacts: 2 };
+        c.gripper.lift_height = 0.10;
+        c.gripper.hold_s = 0.0;
+        if frictionless {
+            c.gripper.finger_friction = 0.0;
+            c.objects.friction = 0.0;
+            c.gripper.pad_torsion_radius = 0.0;
+        }
+        c
+    };
+    for frictionless in [false, true] {
+        let mut env = BinPickingEnv::new(held_cfg(frictionless)).unwrap();
+        let placed = [(box_shape(0.03, 0.05, 0.04), Pose::from_translation(Vector::new(0.0, 0.0, 0.02)), GREY, Some(0.1))];
+        env.reset_with_objects(7, &placed).unwrap();
+        let (r, c) = pixel(&env, 0.0, 0.0);
+        let out = env.step(GraspAction { row: r, col: c, theta: 0.0 }).unwrap();
+        assert!(!out.report.closed_empty && !out.report.blocked, "the fingers must close on the box: {:?}", out.report);
+        assert_eq!(out.report.success, !frictionless, "frictionless {frictionless}: {:?}", out.report);
+        assert_eq!(env.objects_left(), if frictionless { 1 } else { 0 });
+    }
+    // On the empty floor the fingers close on nothing and nothing is held.
+    let mut env = BinPickingEnv::new(held_cfg(false)).unwrap();
+    let placed = [(box_shape(0.03, 0.05, 0.04), Pose::from_translation(Vector::new(0.08, 0.08, 0.02)), GREY, Some(0.1))];
+    env.reset_with_objects(7, &placed).unwrap();
+    let (r, c) = pixel(&env, -0.06, -0.06);
+    let out = env.step(GraspAction { row: r, col: c, theta: 0.0 }).unwrap();
+    assert!(!out.report.success && out.report.closed_empty, "{:?}", out.report);
+}
+
 #[test]
 fn grasp_on_empty_floor_fails_and_closes_empty() {
     let mut env = env_with(&[(box_shape(0.03, 0.05, 0.04), Pose::from_translation(Vector::new(0.08, 0.08, 0.02)))]);
@@ -187,6 +224,7 @@ fn invalid_configs_are_refused_by_name() {
         ("tray.color[0]", Box::new(|c| c.tray.color = [f32::NAN, 2.0, -1.0])),
         ("episode.collision_reward", Box::new(|c| c.episode.collision_reward = Some(f32::NAN))),
         ("view.center[0]", Box::new(|c| c.view.center[0] = f32::INFINITY)),
+        ("gripper.success", Box::new(|c| c.gripper.success = sim::config::SuccessRule::Held { min_contacts: 0 })),
     ];
     for (key, set) in cases {
         let mut c = SimConfig::default();
