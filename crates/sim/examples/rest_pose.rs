@@ -5,6 +5,7 @@
 //! whether any top-down grasp can lift it.
 //!
 //! cargo run --release -p symgrasp-sim --example rest_pose -- OBJECTS_DIR NAME EPISODES [SIM_TOML]
+use sim::grid::{object_pixels, object_top};
 use sim::{BinPickingEnv, GraspEnv, SimConfig};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -22,13 +23,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let ids: Vec<u16> = env.scene().objects.iter().filter(|o| &o.name == name).map(|o| o.id).collect();
         let obs = env.observe();
         for id in ids {
-            let (mut top, mut seen) = (0.0f32, 0usize);
-            for (h, i) in obs.heightmap.data.iter().zip(&obs.ids.data) {
-                if *i == id {
-                    top = top.max(*h);
-                    seen += 1;
-                }
-            }
+            let top = object_top(&obs.heightmap, &obs.ids, id);
+            let seen = object_pixels(&obs.ids, id).len();
             println!("episode {ep} id {id} top_m {top:.4} pixels {seen}");
         }
     }

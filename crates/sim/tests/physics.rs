@@ -60,7 +60,12 @@ fn box_shape(x: f32, y: f32, z: f32) -> ObjectShape {
 }
 
 fn env_with(objects: &[(ObjectShape, Pose)]) -> BinPickingEnv {
-    let mut env = BinPickingEnv::new(SimConfig::default()).unwrap();
+    env_in(SimConfig::default(), objects)
+}
+
+/// `env_with` under a given simulator config.
+fn env_in(cfg: SimConfig, objects: &[(ObjectShape, Pose)]) -> BinPickingEnv {
+    let mut env = BinPickingEnv::new(cfg).unwrap();
     let placed: Vec<_> = objects.iter().map(|(o, p)| (o.clone(), *p, GREY, Some(0.1))).collect();
     env.reset_with_objects(7, &placed).unwrap();
     env
@@ -118,9 +123,7 @@ fn the_held_rule_counts_an_object_still_between_the_fingers() {
         c
     };
     for frictionless in [false, true] {
-        let mut env = BinPickingEnv::new(held_cfg(frictionless)).unwrap();
-        let placed = [(box_shape(0.03, 0.05, 0.04), Pose::from_translation(Vector::new(0.0, 0.0, 0.02)), GREY, Some(0.1))];
-        env.reset_with_objects(7, &placed).unwrap();
+        let mut env = env_in(held_cfg(frictionless), &[(box_shape(0.03, 0.05, 0.04), Pose::from_translation(Vector::new(0.0, 0.0, 0.02)))]);
         let (r, c) = pixel(&env, 0.0, 0.0);
         let out = env.step(GraspAction { row: r, col: c, theta: 0.0 }).unwrap();
         assert!(!out.report.closed_empty && !out.report.blocked, "the fingers must close on the box: {:?}", out.report);
@@ -128,9 +131,7 @@ fn the_held_rule_counts_an_object_still_between_the_fingers() {
         assert_eq!(env.objects_left(), if frictionless { 1 } else { 0 });
     }
     // On the empty floor the fingers close on nothing and nothing is held.
-    let mut env = BinPickingEnv::new(held_cfg(false)).unwrap();
-    let placed = [(box_shape(0.03, 0.05, 0.04), Pose::from_translation(Vector::new(0.08, 0.08, 0.02)), GREY, Some(0.1))];
-    env.reset_with_objects(7, &placed).unwrap();
+    let mut env = env_in(held_cfg(false), &[(box_shape(0.03, 0.05, 0.04), Pose::from_translation(Vector::new(0.08, 0.08, 0.02)))]);
     let (r, c) = pixel(&env, -0.06, -0.06);
     let out = env.step(GraspAction { row: r, col: c, theta: 0.0 }).unwrap();
     assert!(!out.report.success && out.report.closed_empty, "{:?}", out.report);
