@@ -4,6 +4,7 @@
 //! the success count at each offset over the yaws tried.
 //!
 //! cargo run --release -p symgrasp-sim --example offsets -- OBJECTS_DIR NAME[,NAME…] YAWS [SIM_TOML]
+//! (environment: OFFSETS_AT=x,y drop point, OFFSETS_ANGLES=N snap θ to kπ/N, OFFSETS_VERBOSE)
 use sim::grid::{object_pixels, object_top, principal_axis};
 use sim::mesh::load_dir;
 use sim::{BinPickingEnv, GraspAction, GraspEnv, SimConfig, SimError};
@@ -31,6 +32,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         return Err(format!("OFFSETS_AT needs two numbers x,y, got {at:?}").into());
     }
     let verbose = std::env::var("OFFSETS_VERBOSE").is_ok();
+    // OFFSETS_ANGLES=N: the grasp angle snapped to the nearest of N angles kπ/N, as a policy
+    // over q2's N discrete angles would grasp (default: exactly across the minor axis).
+    let angles: Option<f32> = match std::env::var("OFFSETS_ANGLES") {
+        Ok(s) => Some(s.parse::<usize>().ok().filter(|&n| n > 0).ok_or(format!("OFFSETS_ANGLES needs a positive count, got {s}"))? as f32),
+        Err(_) => None,
+    };
+    let snap = |theta: f32| match angles {
+        Some(n) => (theta / (std::f32::consts::PI / n)).round() * (std::f32::consts::PI / n),
+        None => theta,
+    };
     for name in names {
         let obj = lib.objects.iter().find(|o| o.name.contains(name)).ok_or(format!("no mesh named {name}"))?;
         let mut wins = vec![0usize; offsets_cm.len()];
@@ -55,7 +66,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let (r, c) = (mr + dpx * major.cos(), mc + dpx * major.sin());
                 // Far offsets can leave the image near a wall: those count as failures. Any
                 // other error is a real one.
-                let o = match env.step(GraspAction { row: r, col: c, theta: major + std::f32::consts::FRAC_PI_2 }) {
+                let o = match env.step(GraspAction { row: r, col: c, theta: snap(major + std::f32::consts::FRAC_PI_2) }) {
                     Ok(o) => o,
                     Err(SimError::Action(_)) => continue,
                     Err(e) => return Err(e.into()),

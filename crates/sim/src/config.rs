@@ -203,12 +203,13 @@ pub enum ZRule {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GripperConfig {
-    /// Maximum opening between the finger pads, metres. The default 0.085 puts the open finger
-    /// centres at ±4.75 cm, where the original KUKA gripper's fingertips are at its open limit
-    /// (original-implementation.md §1.6, a rough derivation: tip origins ±0.047 m at 0.2 rad),
-    /// so they land inside q2's 32-px crop (±5 cm) and the original's z-strip, as in the
-    /// original. A 10-cm opening lands them at ±5.5 cm, outside the crop: q2 cannot see where
-    /// its fingers will land.
+    /// Maximum opening between the finger pads, metres. The default 0.10 is the top of the
+    /// original KUKA gripper's estimated 9–10 cm (original-implementation.md §1.6, a rough
+    /// derivation) and the width of the original's 32-px z-strip, and it fits the rescaled
+    /// GraspNet-1B meshes as they come to rest: at 0.085 (the default until stop 54) object
+    /// 000 lies flat 9.5 cm across and is almost never lifted, which
+    /// alone cost the trained learner 0.095 of test success, more than the paper's whole
+    /// failure rate. The open finger centres sit at ±5.5 cm, just outside q2's 32-px crop.
     pub max_opening: f32,
     /// Finger box: thickness along the closing axis, width across it, length. The default
     /// fingers are 1 cm square, as the original KUKA gripper's finger links (0.01 × 0.01 × 0.08).
@@ -249,7 +250,7 @@ pub struct GripperConfig {
 impl Default for GripperConfig {
     fn default() -> Self {
         GripperConfig {
-            max_opening: 0.085,
+            max_opening: 0.10,
             finger_size: [0.01, 0.01, 0.05],
             finger_mass: 0.1,
             finger_friction: 1.0,

@@ -65,8 +65,12 @@ fn touch_report(scene: &Scene, objects: &mut BTreeSet<u16>, tray: &mut bool) {
     }
 }
 
-/// A contact point this close or closer counts for the held rule, metres.
-const HELD_CONTACT_MARGIN: f32 = 0.001;
+/// A contact point this close or closer counts for the held rule, metres. The manifold points
+/// of a box hanging firmly between the pads after the lift read 0.7 mm apart with an 8.5 cm
+/// opening and 1.3 mm with 10 cm (measured on `tests/physics.rs`'s held box; 1 mm judged it
+/// dropped at 10 cm); Bullet, whose contact points the original counts, keeps manifold points
+/// up to its 2 cm breaking threshold.
+const HELD_CONTACT_MARGIN: f32 = 0.003;
 
 /// Contact points between the fingers and a collider, over both fingers: the original's
 /// `getContactPoints(robot, object)`, the points of the contact manifolds. Why not the

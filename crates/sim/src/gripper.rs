@@ -1,4 +1,4 @@
-//! A parallel-jaw gripper (by default the original KUKA gripper: 1-cm fingers, 8.5 cm
+//! A parallel-jaw gripper (by default the original KUKA gripper: 1-cm fingers, 10 cm
 //! opening) on a compliant, force-limited vertical drive, like the original's
 //! position-controlled arm (max force 200): a kinematic carriage follows the commanded path;
 //! the palm hangs from it on a vertical spring motor whose force is capped at `push_force`,

@@ -117,16 +117,23 @@ fn bad_meshes_are_reported_with_their_path() {
     assert!(e.contains("no *.obj") && e.contains(&none.display().to_string()), "{e}");
 }
 
+/// The paper's 86 GraspNet-1B hulls in ../shared, or None (the test is skipped) where it is
+/// absent. scripts/test.sh sets SYMGRASP_SHARED_REQUIRED where ../shared exists: then a miss
+/// is a wrong path and fails.
+fn graspnet_dir() -> Option<PathBuf> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/objects/graspnet1b");
+    if !dir.is_dir() {
+        assert!(std::env::var_os("SYMGRASP_SHARED_REQUIRED").is_none(), "../shared is present but {} is not found", dir.display());
+        eprintln!("SKIPPED: {} is absent", dir.display());
+        return None;
+    }
+    Some(dir)
+}
+
 /// The paper's 86 GraspNet-1B hulls (needs ../shared; skipped cleanly without it).
 #[test]
 fn graspnet_objects_load_and_drop() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/objects/graspnet1b");
-    if !dir.is_dir() {
-        // scripts/test.sh sets this where ../shared exists: then a miss is a wrong path.
-        assert!(std::env::var_os("SYMGRASP_SHARED_REQUIRED").is_none(), "../shared is present but {} is not found", dir.display());
-        eprintln!("SKIPPED: {} is absent", dir.display());
-        return;
-    }
+    let Some(dir) = graspnet_dir() else { return };
     let lib = load_dir(&dir, 8, 16).unwrap();
     assert_eq!(lib.objects.len(), 86, "skipped: {:?}", lib.skipped.iter().map(|e| e.to_string()).collect::<Vec<_>>());
     for o in &lib.objects {
@@ -138,4 +145,37 @@ fn graspnet_objects_load_and_drop() {
     let mut env = BinPickingEnv::new(SimConfig::default().with_objects(Some(dir))).unwrap();
     let info = env.reset(2).unwrap();
     assert!(info.objects >= 14, "{info:?}");
+}
+
+/// Why the default opening is 10 cm: GraspNet 000, rescaled to 4.2 × 9.5 × 12.4 cm, comes to
+/// rest flat, 9.5 cm across its narrow side. Alone in the tray and grasped at its centroid
+/// across that side, the default gripper lifts it at every yaw tried; with the 8.5 cm opening
+/// (the default until stop 54) it never does (needs ../shared; skipped cleanly without it).
+#[test]
+fn the_default_opening_lifts_graspnet_000_lying_flat() {
+    use rapier3d::prelude::{Pose, Rotation, Vector};
+    use sim::grid::{object_pixels, object_top, principal_axis};
+    let Some(dir) = graspnet_dir() else { return };
+    let cfg = SimConfig::default();
+    let lib = load_dir(&dir, cfg.objects.max_mesh_parts, cfg.objects.max_part_vertices).unwrap();
+    let obj = lib.objects.iter().find(|o| o.name.contains("000")).expect("GraspNet 000 is in the set");
+    let lifts = |opening: f32| {
+        let mut cfg = SimConfig::default();
+        cfg.gripper.max_opening = opening;
+        let mut env = BinPickingEnv::new(cfg.clone()).unwrap();
+        let mut wins = 0;
+        for (k, yaw) in [0.0f32, 2.1, 4.2, 6.3].into_iter().enumerate() {
+            let pose = Pose::from_parts(Vector::new(0.0, 0.0, 0.1), Rotation::from_rotation_z(yaw));
+            env.reset_with_objects(k as u64, &[(obj.clone(), pose, [0.8; 3], Some(cfg.objects.mesh_mass))]).unwrap();
+            let obs = env.observe().clone();
+            let top = object_top(&obs.heightmap, &obs.ids, 1);
+            assert!((top - 0.042).abs() < 0.006, "000 should rest flat, its top at 4.2 cm: {top} m");
+            let (r, c, major) = principal_axis(&object_pixels(&obs.ids, 1));
+            let out = env.step(sim::GraspAction { row: r, col: c, theta: major + std::f32::consts::FRAC_PI_2 }).unwrap();
+            wins += out.report.success as usize;
+        }
+        wins
+    };
+    assert_eq!(lifts(SimConfig::default().gripper.max_opening), 4, "the default opening should lift 000 at all 4 yaws");
+    assert_eq!(lifts(0.085), 0, "an 8.5 cm opening should not fit 000's 9.5 cm");
 }

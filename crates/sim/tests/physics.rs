@@ -149,7 +149,7 @@ fn grasp_on_empty_floor_fails_and_closes_empty() {
 }
 
 /// θ = 0 closes along world x (image rows): a box 3 cm along x and 12 cm along y (wider than
-/// the 8.5 cm opening) is grasped at θ = 0 and cannot be at θ = π/2.
+/// the 10 cm opening) is grasped at θ = 0 and cannot be at θ = π/2.
 #[test]
 fn grasp_angle_convention_is_physical() {
     let b = box_shape(0.03, 0.12, 0.04);
