@@ -3,10 +3,15 @@
 //! greedy success per mesh and overall, to set beside the simulator's own `offsets` probe
 //! (centroid grasps across the minor axis on the same scenes).
 //!
+//! With ALONE_NAMES=a,b only those meshes; with ALONE_VERBOSE one line per grasp: where the
+//! chosen pixel lies from the object's centroid along its major and minor axes (px), how far
+//! the chosen angle is from across the minor axis (degrees), q2's best value, the outcome.
+//!
 //! cargo run --release --example alone -- Q1 Q2 OBJECTS_DIR YAWS [LEARNER_TOML|-]
 mod common;
 use rand::SeedableRng;
 use rapier3d::prelude::*;
+use sim::grid::{object_pixels, principal_axis};
 use sim::mesh::load_dir;
 use sim::{GraspAction, GraspEnv, SimConfig};
 
@@ -27,7 +32,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut agent = common::trained_agent(&cfg, &env, q1, q2)?;
     let mut rng = rand::rngs::StdRng::seed_from_u64(1);
     let (mut wins, mut n) = (0, 0);
-    for obj in &lib.objects {
+    let names: Option<Vec<String>> = std::env::var("ALONE_NAMES").ok().map(|s| s.split(',').map(str::to_string).collect());
+    let verbose = std::env::var("ALONE_VERBOSE").is_ok();
+    for obj in lib.objects.iter().filter(|o| names.as_ref().is_none_or(|ns| ns.iter().any(|n| o.name.contains(n.as_str())))) {
         let mut w = 0;
         let mut kinds = String::new();
         for y in 0..yaws {
@@ -38,6 +45,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let c = agent.select(&obs.heightmap.data, &mask, cfg.agent.test_tau, false, &mut rng)?;
             let o = env.step(GraspAction::at_pixel(c.row, c.col, c.angle, agent.angles()))?;
             let r = &o.report;
+            if verbose {
+                let (mr, mc, major) = principal_axis(&object_pixels(&obs.ids, 1));
+                let (dr, dc) = (c.row as f32 - mr, c.col as f32 - mc);
+                let along = dr * major.cos() + dc * major.sin();
+                let across = -dr * major.sin() + dc * major.cos();
+                let off = (c.theta - major - std::f32::consts::FRAC_PI_2).rem_euclid(std::f32::consts::PI);
+                let off_deg = off.min(std::f32::consts::PI - off).to_degrees();
+                let q2_best = c.q2.iter().cloned().fold(f32::MIN, f32::max);
+                println!("  {} yaw {y}: along {along:+.1} px, across {across:+.1} px, angle off {off_deg:.1}°, q2 {q2_best:.3}, success {} blocked {} empty {}",
+                    obj.name, r.success, r.blocked, r.closed_empty);
+            }
             w += r.success as usize;
             kinds.push(if r.success { 'S' } else if r.blocked { 'B' } else if r.closed_empty { 'E' } else { 'L' });
         }
