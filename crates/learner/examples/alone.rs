@@ -11,7 +11,7 @@
 mod common;
 use rand::SeedableRng;
 use rapier3d::prelude::*;
-use sim::grid::{object_pixels, principal_axis};
+use sim::grid::{minor_axis_error, object_pixels, principal_axis};
 use sim::mesh::load_dir;
 use sim::{GraspAction, GraspEnv, SimConfig};
 
@@ -34,7 +34,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let (mut wins, mut n) = (0, 0);
     let names: Option<Vec<String>> = std::env::var("ALONE_NAMES").ok().map(|s| s.split(',').map(str::to_string).collect());
     let verbose = std::env::var("ALONE_VERBOSE").is_ok();
-    for obj in lib.objects.iter().filter(|o| names.as_ref().is_none_or(|ns| ns.iter().any(|n| o.name.contains(n.as_str())))) {
+    let chosen: Vec<_> = lib.objects.iter().filter(|o| names.as_ref().is_none_or(|ns| ns.iter().any(|n| o.name.contains(n.as_str())))).collect();
+    if chosen.is_empty() {
+        return Err(format!("ALONE_NAMES={} matches none of the {} meshes in {}", names.unwrap_or_default().join(","), lib.objects.len(), dir.display()).into());
+    }
+    for obj in chosen {
         let mut w = 0;
         let mut kinds = String::new();
         for y in 0..yaws {
@@ -50,8 +54,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let (dr, dc) = (c.row as f32 - mr, c.col as f32 - mc);
                 let along = dr * major.cos() + dc * major.sin();
                 let across = -dr * major.sin() + dc * major.cos();
-                let off = (c.theta - major - std::f32::consts::FRAC_PI_2).rem_euclid(std::f32::consts::PI);
-                let off_deg = off.min(std::f32::consts::PI - off).to_degrees();
+                let off_deg = minor_axis_error(&obs.ids, 1, c.theta).unwrap_or(f32::NAN).to_degrees();
                 let q2_best = c.q2.iter().cloned().fold(f32::MIN, f32::max);
                 println!("  {} yaw {y}: along {along:+.1} px, across {across:+.1} px, angle off {off_deg:.1}°, q2 {q2_best:.3}, success {} blocked {} empty {}",
                     obj.name, r.success, r.blocked, r.closed_empty);

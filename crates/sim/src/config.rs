@@ -207,9 +207,9 @@ pub struct GripperConfig {
     /// original KUKA gripper's estimated 9–10 cm (original-implementation.md §1.6, a rough
     /// derivation) and the width of the original's 32-px z-strip, and it fits the rescaled
     /// GraspNet-1B meshes as they come to rest: at 0.085 (the default until stop 54) object
-    /// 000 lies flat 9.5 cm across and is almost never lifted, which
-    /// alone cost the trained learner 0.095 of test success, more than the paper's whole
-    /// failure rate. The open finger centres sit at ±5.5 cm, just outside q2's 32-px crop.
+    /// 000 lies flat 9.5 cm across and is almost never lifted, which alone cost the trained
+    /// learner 0.095 of test success, more than the paper's whole failure rate. The open
+    /// finger centres sit at ±5.5 cm, just outside q2's 32-px crop.
     pub max_opening: f32,
     /// Finger box: thickness along the closing axis, width across it, length. The default
     /// fingers are 1 cm square, as the original KUKA gripper's finger links (0.01 × 0.01 × 0.08).

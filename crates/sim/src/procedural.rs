@@ -1,5 +1,5 @@
 //! The built-in object generator: graspable everyday-sized shapes (each fits an 8.5 cm opening,
-//! the default until stop 54, so also today's 10 cm).
+//! the default until stop 54, and so the 10 cm one since).
 //! Sizes follow physics-notes §1 (the set that gave the heuristic 91–94 %).
 
 use rand::Rng;
