@@ -181,6 +181,14 @@ pub struct EvalArgs {
     /// (`agent.test_half_angles`), or not (`--half-angles false`); default: the run's setting
     #[arg(long, num_args = 0..=1, default_missing_value = "true")]
     pub half_angles: Option<bool>,
+    /// rate each pixel by q1's mean over the K × K window around it (`agent.test_q1_smooth`,
+    /// K odd; 1: q1 itself); default: the run's setting
+    #[arg(long, value_name = "K")]
+    pub q1_smooth: Option<usize>,
+    /// rate each angle by (1 − 2W) q2 + W × its two neighbours' (`agent.test_q2_smooth`,
+    /// W in [0, 0.5); 0: q2 itself); default: the run's setting
+    #[arg(long, value_name = "W")]
+    pub q2_smooth: Option<f64>,
     /// folder of *.obj meshes (default: the run's own objects)
     #[arg(long)]
     pub objects: Option<PathBuf>,
@@ -208,6 +216,12 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     }
     if let Some(on) = args.half_angles {
         cfg.learner.agent.test_half_angles = on;
+    }
+    if let Some(k) = args.q1_smooth {
+        cfg.learner.agent.test_q1_smooth = k;
+    }
+    if let Some(w) = args.q2_smooth {
+        cfg.learner.agent.test_q2_smooth = w;
     }
     anyhow::ensure!(
         !(cfg.learner.agent.test_half_angles && args.adapt_steps > 0),
@@ -242,6 +256,8 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         rerank: args.rerank.map(|k| k.max(1)),
         ensemble: args.ensemble,
         half_angles: args.half_angles,
+        q1_smooth: args.q1_smooth,
+        q2_smooth: args.q2_smooth,
         objects: args.objects.as_ref().map(|d| d.canonicalize().unwrap_or_else(|_| d.clone()).display().to_string()),
         success_rate: out.success_rate,
         mean_reward: out.mean_reward,

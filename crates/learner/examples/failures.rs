@@ -44,7 +44,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "{}",
             serde_json::json!({"episode": ep, "left": left, "row": c.row, "col": c.col, "angle": c.angle, "q1": c.q1, "q2": c.q2, "success": rep.success, "object": rep.object,
                 "id": obs.ids.get(c.row, c.col), "blocked": rep.blocked, "empty": rep.closed_empty, "tz": rep.target_z, "rz": rep.reached_z,
-                "hit": rep.hit_objects, "aimed_name": aimed_name, "in_tray": in_tray, "tray": rep.hit_tray, "h": hp, "ids": ip})
+                "closed_opening": rep.closed_opening, "peak_rise": rep.peak_rise, "hit": rep.hit_objects, "aimed_name": aimed_name, "in_tray": in_tray, "tray": rep.hit_tray, "h": hp, "ids": ip})
         )?;
     }
     Ok(())

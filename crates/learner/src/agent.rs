@@ -117,6 +117,28 @@ pub struct Snapshot {
 }
 
 /// Draws an index from unnormalised log-probabilities.
+/// q1's map (N, 1, H, W) rated as `agent.test_q1_smooth` rates it: each pixel's mean over the
+/// k × k window around it, over the pixels inside the image (edges average fewer); k ≤ 1: as is.
+pub fn smooth_pixels(q: &Tensor, k: usize) -> Tensor {
+    let k = k as i64;
+    if k <= 1 {
+        return q.shallow_clone();
+    }
+    q.avg_pool2d([k, k], [1, 1], [k / 2, k / 2], false, false, None::<i64>)
+}
+
+/// Per pixel (runs of `per_pixel` values over θ ∈ [0, π)), each angle's value blended with its
+/// two neighbours' at weight `w` each, wrapping at π (θ and θ + π are the same grasp), as
+/// `agent.test_q2_smooth` rates them.
+pub fn smooth_angles(q2: &[f32], per_pixel: usize, w: f64) -> Vec<f32> {
+    q2.chunks(per_pixel)
+        .flat_map(|v| {
+            let a = v.len();
+            (0..a).map(move |i| ((1.0 - 2.0 * w) * v[i] as f64 + w * (v[(i + a - 1) % a] as f64 + v[(i + 1) % a] as f64)) as f32)
+        })
+        .collect()
+}
+
 fn draw<R: Rng>(rng: &mut R, logits: &[f64]) -> usize {
     let m = logits.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let w: Vec<f64> = logits.iter().map(|l| (l - m).exp()).collect();
@@ -475,19 +497,21 @@ impl Agent {
             }
         }
         self.set_eval(true);
-        let out = tch::no_grad(|| -> Result<(Vec<f32>, Tensor)> {
+        let out = tch::no_grad(|| -> Result<(Vec<f32>, Vec<f32>, Tensor)> {
             let hm = self.heightmaps(&[heightmap]);
-            let q = self.selection_q1_logits(&hm)?.sigmoid().view([-1]).to_kind(Kind::Float).to_device(Device::Cpu);
-            Ok((Vec::<f32>::try_from(&q).map_err(LearnError::Torch)?, hm))
+            let q = self.selection_q1_logits(&hm)?.sigmoid();
+            let rated = smooth_pixels(&q, if self.evaluating { self.cfg.agent.test_q1_smooth } else { 1 });
+            let flat = |t: &Tensor| Vec::<f32>::try_from(&t.view([-1]).to_kind(Kind::Float).to_device(Device::Cpu)).map_err(LearnError::Torch);
+            Ok((flat(&q)?, flat(&rated)?, hm))
         });
-        let (q1, hm) = match out {
+        let (q1, q1_rated, hm) = match out {
             Ok(v) => v,
             Err(e) => {
                 self.set_eval(false);
                 return Err(e);
             }
         };
-        let logits: Vec<f64> = candidates.iter().map(|&(r, c)| q1[r * n + c] as f64 / tau).collect();
+        let logits: Vec<f64> = candidates.iter().map(|&(r, c)| q1_rated[r * n + c] as f64 / tau).collect();
         // A pixel passes when its crop has something in its centre (with the crop check) and
         // some angle there is clear (with the finger-clearance check).
         let crop_check = self.cfg.agent.crop_check;
@@ -533,6 +557,8 @@ impl Agent {
         });
         self.set_eval(false);
         let q2 = q2?;
+        let w = if self.evaluating { self.cfg.agent.test_q2_smooth } else { 0.0 };
+        let q2_rated = if w > 0.0 { smooth_angles(&q2, per_pixel, w) } else { q2.clone() };
         // One draw over every (pixel, angle) pair rated: with one pixel, q2's angle draw. With
         // the finger-clearance check, over the clear pairs only (all of them when none is).
         let clear: Vec<bool> = picks
@@ -550,7 +576,7 @@ impl Agent {
             .collect();
         let any_clear = clear.iter().any(|&c| c);
         let pair_logits: Vec<f64> =
-            q2.iter().zip(&clear).map(|(v, &ok)| if ok || !any_clear { *v as f64 / angle_tau } else { f64::NEG_INFINITY }).collect();
+            q2_rated.iter().zip(&clear).map(|(v, &ok)| if ok || !any_clear { *v as f64 / angle_tau } else { f64::NEG_INFINITY }).collect();
         let j = draw(rng, &pair_logits);
         let (pick, step) = (picks[j / per_pixel], j % per_pixel);
         let (angle, theta) = if half {

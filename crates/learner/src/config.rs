@@ -204,6 +204,16 @@ pub struct AgentConfig {
     /// (docs/experiments.md, stop 24). Costs one more q2 pass per choice. Measured on `lite`
     /// (stop 35): +0.018 ± 0.015 over 1000 test grasps, 4 seeds, within the spread; off.
     pub test_half_angles: bool,
+    /// Test choices rate each pixel by the mean of q1 over the k × k window around it (k odd;
+    /// 1: q1 itself, the paper). Training choices never use it. Why: most test failures in
+    /// clutter are grasps at the edge of what works, which lift at a few of eight jittered
+    /// draws (docs/experiments.md, stop 36); a pixel whose neighbours q1 also rates high is a
+    /// grasp that tolerates the error of the heightmap and of the arm.
+    pub test_q1_smooth: usize,
+    /// Test choices rate each angle by (1 − 2w) q2(θ) + w (q2(θ − π/angles) + q2(θ + π/angles)),
+    /// angles modulo π (the gripper's symmetry); 0: q2 itself (the paper). Training choices never
+    /// use it. Why: the angle's counterpart of `test_q1_smooth`.
+    pub test_q2_smooth: f64,
 }
 
 /// One step of `agent.lr_schedule`: Adam's rate for the SGD of every grasp after the first
@@ -361,6 +371,8 @@ impl Default for AgentConfig {
             q2_extra_steps: 0,
             finger_clearance: None,
             test_half_angles: false,
+            test_q1_smooth: 1,
+            test_q2_smooth: 0.0,
         }
     }
 }
@@ -633,6 +645,12 @@ impl LearnerConfig {
             if k > 256 {
                 return bad(format!("{key} {k} must be at most 256 (the paper: 10; 0: no L1'')"));
             }
+        }
+        if a.test_q1_smooth % 2 == 0 || a.test_q1_smooth > 15 {
+            return bad(format!("agent.test_q1_smooth {} must be an odd window side from 1 (off) to 15 px", a.test_q1_smooth));
+        }
+        if !(a.test_q2_smooth.is_finite() && (0.0..0.5).contains(&a.test_q2_smooth)) {
+            return bad(format!("agent.test_q2_smooth {} must be a weight in [0, 0.5) (0: off)", a.test_q2_smooth));
         }
         if let Some(d) = a.mask_dilation.filter(|&d| d > sim::MAX_MASK_DILATION) {
             return bad(format!("agent.mask_dilation {d} must be at most {} px (the paper: 4)", sim::MAX_MASK_DILATION));

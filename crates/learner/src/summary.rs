@@ -40,6 +40,11 @@ pub struct EvalRecord {
     /// written before the switch existed read `None`).
     #[serde(default)]
     pub half_angles: Option<bool>,
+    /// `agent.test_q1_smooth` and `agent.test_q2_smooth`, where `eval` set them.
+    #[serde(default)]
+    pub q1_smooth: Option<usize>,
+    #[serde(default)]
+    pub q2_smooth: Option<f64>,
     /// The object folder (canonical path), when it replaced the run's.
     pub objects: Option<String>,
     pub success_rate: f64,
@@ -72,6 +77,12 @@ impl EvalRecord {
         }
         if let Some(h) = self.half_angles {
             s += &format!(", half-angles {h}");
+        }
+        if let Some(k) = self.q1_smooth {
+            s += &format!(", q1-smooth {k}");
+        }
+        if let Some(w) = self.q2_smooth {
+            s += &format!(", q2-smooth {w}");
         }
         if let Some(o) = &self.objects {
             s += &format!(", objects {o}");

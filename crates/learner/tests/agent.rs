@@ -1398,6 +1398,10 @@ fn bad_numbers_in_a_learner_config_are_refused_by_name() {
         ("input_scale NaN", Box::new(|c| c.input_scale = f64::NAN)),
         ("head_init_scale NaN", Box::new(|c| c.head_init_scale = f64::NAN)),
         ("eval_grasps 0", Box::new(|c| c.train.eval_grasps = 0)),
+        ("test_q1_smooth 4", Box::new(|c| c.agent.test_q1_smooth = 4)),
+        ("test_q1_smooth 17", Box::new(|c| c.agent.test_q1_smooth = 17)),
+        ("test_q2_smooth 0.5", Box::new(|c| c.agent.test_q2_smooth = 0.5)),
+        ("test_q2_smooth NaN", Box::new(|c| c.agent.test_q2_smooth = f64::NAN)),
     ];
     for (key, set) in cases {
         let mut c = LearnerConfig::fast();
@@ -1408,4 +1412,77 @@ fn bad_numbers_in_a_learner_config_are_refused_by_name() {
     for name in ["fast", "lite", "paper"] {
         LearnerConfig::preset(name).unwrap().validate(128).unwrap();
     }
+}
+
+/// `agent.test_q1_smooth` rates a pixel by q1's window mean: a lone peak loses to a plateau
+/// slightly below it, the image's edge averages only the pixels inside, and k = 1 is q1 itself.
+#[test]
+fn q1_smoothing_prefers_a_plateau_to_a_lone_peak() {
+    let n = 16usize;
+    let mut q = vec![0.0f32; n * n];
+    q[3 * n + 3] = 1.0; // the lone peak
+    for r in 9..12 {
+        for c in 9..12 {
+            q[r * n + c] = 0.8; // the plateau, centred at (10, 10)
+        }
+    }
+    q[n - 1] = 0.9; // a corner pixel beside zeros
+    let t = Tensor::from_slice(&q).view([1, 1, n as i64, n as i64]);
+    let argmax = |t: &Tensor| t.view([-1]).argmax(0, false).int64_value(&[]) as usize;
+    assert_eq!(argmax(&learner::agent::smooth_pixels(&t, 1)), 3 * n + 3);
+    let s3 = learner::agent::smooth_pixels(&t, 3);
+    assert_eq!(s3.size(), [1, 1, n as i64, n as i64]);
+    assert_eq!(argmax(&s3), 10 * n + 10);
+    assert!((s3.double_value(&[0, 0, 10, 10]) - 0.8).abs() < 1e-6);
+    assert!((s3.double_value(&[0, 0, 3, 3]) - 1.0 / 9.0).abs() < 1e-6);
+    // The corner's window holds 4 pixels of the image, not 9.
+    assert!((s3.double_value(&[0, 0, 0, n as i64 - 1]) - 0.9 / 4.0).abs() < 1e-6);
+}
+
+/// `agent.test_q2_smooth` blends each angle with its two neighbours, wrapping at π, per pixel.
+#[test]
+fn q2_smoothing_blends_neighbouring_angles_and_wraps() {
+    // Two pixels of 4 angles: a lone best angle at index 0 and a broad one at 2–3.
+    let q2 = [0.9f32, 0.0, 0.6, 0.7, /* pixel 2 */ 0.5, 0.5, 0.5, 0.5];
+    let s = learner::agent::smooth_angles(&q2, 4, 0.25);
+    let want = [0.5 * 0.9 + 0.25 * (0.7 + 0.0), 0.5 * 0.0 + 0.25 * (0.9 + 0.6), 0.5 * 0.6 + 0.25 * (0.0 + 0.7), 0.5 * 0.7 + 0.25 * (0.6 + 0.9)];
+    for (i, w) in want.iter().enumerate() {
+        assert!((s[i] - w).abs() < 1e-6, "angle {i}: {} against {w}", s[i]);
+    }
+    assert!(s[4..].iter().all(|v| (v - 0.5).abs() < 1e-6), "a flat pixel stays flat: {:?}", &s[4..]);
+    assert_eq!(learner::agent::smooth_angles(&q2, 4, 0.0), q2.to_vec());
+}
+
+/// The smoothing switches change test choices only: training choices from the same random
+/// stream are the same with them on, and test choices with them on are the smoothed maps' best.
+#[test]
+fn smoothing_changes_test_choices_only() {
+    let side = 32;
+    let map = random_map(side, 3);
+    let mask = Grid { rows: side, cols: side, data: vec![true; side * side] };
+    let choices = |k: usize, w: f64, evaluating: bool| {
+        let mut agent = tiny(side, 4, 0);
+        agent.cfg.agent.test_q1_smooth = k;
+        agent.cfg.agent.test_q2_smooth = w;
+        agent.cfg.agent.crop_check = false;
+        agent.set_evaluating(evaluating);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+        (0..6).map(|_| agent.select(&map, &mask, 0.05, false, &mut rng).unwrap()).map(|c| (c.row, c.col, c.angle)).collect::<Vec<_>>()
+    };
+    assert_eq!(choices(1, 0.0, false), choices(7, 0.4, false), "training choices moved");
+    // At test, nearly greedy: the pixel is the smoothed q1's best inside the action border.
+    let mut agent = tiny(side, 4, 0);
+    agent.cfg.agent.test_q1_smooth = 7;
+    agent.cfg.agent.crop_check = false;
+    agent.set_evaluating(true);
+    let hm = agent.heightmaps(&[map.as_slice()]);
+    let q = learner::agent::smooth_pixels(&agent.q1_logits(&hm).unwrap().sigmoid(), 7);
+    let v = Vec::<f32>::try_from(&q.view([-1]).to_kind(Kind::Float)).unwrap();
+    let best = (4..side - 4).flat_map(|r| (4..side - 4).map(move |c| (r, c))).max_by(|a, b| v[a.0 * side + a.1].total_cmp(&v[b.0 * side + b.1])).unwrap();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+    let c = agent.select(&map, &mask, 1e-6, false, &mut rng).unwrap();
+    assert_eq!((c.row, c.col), best);
+    let raw = learner::agent::smooth_pixels(&agent.q1_logits(&hm).unwrap().sigmoid(), 1);
+    let raw = Vec::<f32>::try_from(&raw.view([-1]).to_kind(Kind::Float)).unwrap();
+    assert_eq!(c.q1, raw[best.0 * side + best.1], "a choice reports q1 itself, not its window mean");
 }

@@ -53,6 +53,8 @@ fn record(success: f64, ensemble: Option<bool>) -> EvalRecord {
         rerank: None,
         ensemble,
         half_angles: None,
+        q1_smooth: None,
+        q2_smooth: None,
         objects: None,
         success_rate: success,
         mean_reward: success,

@@ -30,6 +30,12 @@ pub struct GraspReport {
     /// How far the lifted object turned between the fingers closing on it and the end of the
     /// hold, radians (None when nothing was lifted): an object that pivots in the grasp.
     pub turn_while_held: Option<f32>,
+    /// Where the fingers stopped closing, metres between the pads (the opening they closed to).
+    pub closed_opening: f32,
+    /// The most any object rose above where it lay before the attempt, at any step of the lift
+    /// and hold, metres (0 when the fingers closed on nothing). Why: it tells the failures that
+    /// never raised what they closed on from the ones that lost it on the way up or in the hold.
+    pub peak_rise: f32,
     /// Fingertip height aimed at, and reached.
     pub target_z: f32,
     pub reached_z: f32,
@@ -229,6 +235,7 @@ impl Scene {
         let closed_empty = last < 2e-3;
         let closed_on: Vec<Rotation> = self.objects.iter().map(|o| *self.world.bodies[o.body].rotation()).collect();
         let mut held = None;
+        let mut peak_rise = 0.0f32;
         if !closed_empty {
             let mut twist = PadTwist::grip(self);
             let lift_steps = (g.lift_height / g.lift_speed * hz).ceil() as usize;
@@ -238,6 +245,9 @@ impl Scene {
                 gripper.move_palm(&mut self.world, palm_at + Vector::new(0.0, 0.0, up));
                 self.step();
                 twist.release_lost(self);
+                for (i, o) in self.objects.iter().enumerate() {
+                    peak_rise = peak_rise.max(self.world.bodies[o.body].translation().z - before[i]);
+                }
             }
             if let SuccessRule::Held { min_contacts } = g.success {
                 held = (0..self.objects.len()).find(|&i| finger_contacts(self, self.objects[i].collider) >= min_contacts);
@@ -278,6 +288,8 @@ impl Scene {
             blocked,
             closed_empty,
             turn_while_held,
+            closed_opening: last,
+            peak_rise,
             target_z: z,
             reached_z,
             sim_s: steps as f32 * dt,

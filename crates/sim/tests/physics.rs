@@ -86,6 +86,9 @@ fn centred_box_is_grasped_and_removed() {
     assert!(out.report.success, "{:?}", out.report);
     assert_eq!(out.report.object, Some(1));
     assert_eq!(out.reward, 1.0);
+    // The box rose with the fingers, most of the 15 cm lift, and the fingers closed on its 3 cm side.
+    assert!(out.report.peak_rise > 0.12 && out.report.peak_rise < 0.16, "{:?}", out.report);
+    assert!((out.report.closed_opening - 0.03).abs() < 0.005, "{:?}", out.report);
     assert_eq!(env.objects_left(), 0);
     assert_eq!(env.done(), Some(sim::DoneReason::TrayEmpty));
     // Nothing is left in view: no object's id; where the box was, the floor; elsewhere (the
@@ -129,6 +132,8 @@ fn the_held_rule_counts_an_object_still_between_the_fingers() {
         assert!(!out.report.closed_empty && !out.report.blocked, "the fingers must close on the box: {:?}", out.report);
         assert_eq!(out.report.success, !frictionless, "frictionless {frictionless}: {:?}", out.report);
         assert_eq!(env.objects_left(), if frictionless { 1 } else { 0 });
+        // The frictionless box is closed on and never raised: the failures that `peak_rise` tells apart.
+        assert_eq!(out.report.peak_rise < 0.01, frictionless, "frictionless {frictionless}: {:?}", out.report);
     }
     // On the empty floor the fingers close on nothing and nothing is held.
     let mut env = env_in(held_cfg(false), &[(box_shape(0.03, 0.05, 0.04), Pose::from_translation(Vector::new(0.08, 0.08, 0.02)))]);
@@ -144,6 +149,8 @@ fn grasp_on_empty_floor_fails_and_closes_empty() {
     let out = env.step(GraspAction { row: r, col: c, theta: 0.0 }).unwrap();
     assert!(!out.report.success);
     assert!(out.report.closed_empty, "{:?}", out.report);
+    assert_eq!(out.report.peak_rise, 0.0, "nothing is lifted after closing on nothing");
+    assert!(out.report.closed_opening < 2e-3, "{:?}", out.report);
     assert_eq!(out.reward, 0.0);
     assert_eq!(env.objects_left(), 1);
 }
