@@ -205,14 +205,17 @@ pub struct AgentConfig {
     /// (stop 35): +0.018 ± 0.015 over 1000 test grasps, 4 seeds, within the spread; off.
     pub test_half_angles: bool,
     /// Test choices rate each pixel by the mean of q1 over the k × k window around it (k odd;
-    /// 1: q1 itself, the paper). Training choices never use it. Why: most test failures in
-    /// clutter are grasps at the edge of what works, which lift at a few of eight jittered
-    /// draws (docs/experiments.md, stop 36); a pixel whose neighbours q1 also rates high is a
-    /// grasp that tolerates the error of the heightmap and of the arm.
+    /// 1: q1 itself, the paper). Training choices never use it. Why: many test failures in
+    /// clutter are grasps at the edge of what works, which lift at 1–3 of eight jittered
+    /// draws (12–15 of 32, docs/experiments.md, stop 36); a pixel whose neighbours q1 also
+    /// rates high is a grasp that tolerates the error of the heightmap and of the arm.
+    /// Measured (stop 55, 6 seeds, 500 test grasps after 1500): K = 3 / 5 / 7 −0.007 / +0.005
+    /// / +0.002, ± 0.021–0.025; off.
     pub test_q1_smooth: usize,
     /// Test choices rate each angle by (1 − 2w) q2(θ) + w (q2(θ − π/angles) + q2(θ + π/angles)),
     /// angles modulo π (the gripper's symmetry); 0: q2 itself (the paper). Training choices never
-    /// use it. Why: the angle's counterpart of `test_q1_smooth`.
+    /// use it. Why: the angle's counterpart of `test_q1_smooth`. Measured (stop 55, 6 seeds,
+    /// 500 test grasps): W = 0.25 +0.023 ± 0.021 after 1500, −0.011 ± 0.015 after 600; off.
     pub test_q2_smooth: f64,
 }
 

@@ -216,14 +216,15 @@ pub struct GripperConfig {
     pub finger_size: [f32; 3],
     pub finger_mass: f32,
     pub finger_friction: f32,
-    /// Force limit of each finger motor, N. The default is 20 N since stop 55 (10 N before):
-    /// the learner's 1500-grasp networks, trained at 10 N, test +0.047 ± 0.021 higher at 20 N
-    /// (6 seeds, 6 of 6 up) and trained at 20 N learn level to 150 grasps; grasps aimed at a
-    /// visible object's centroid lift as often (0.49), with half as many closing on an object
-    /// and losing it; at 30 N they fall to 0.33, rounded objects squeezed out of the grip
-    /// (docs/experiments.md, stop 55). The original closes its revolute finger joints with
-    /// PyBullet's motor limit 10, a torque, at a lever of about 0.14 m
-    /// (original-implementation.md §1.6): up to some 70 N at the tips.
+    /// Force limit of each finger motor, N. Default 10 N. On the GraspNet-1B meshes 20 N is
+    /// better: the learner's 1500-grasp networks, trained at 10 N, test +0.044 ± 0.011 higher
+    /// at 20 N over 1000 test grasps (6 seeds, 6 of 6 up), three in five of the clutter grasps
+    /// that closed on an object and lost it hold, and training at 20 N is level to 600 grasps.
+    /// On the procedural scene it is much worse (the main job's networks 0.852 → 0.558 on 500
+    /// test grasps, rounded objects squeezed out), and 30 N squeezes GraspNet objects out too
+    /// (docs/experiments.md, stop 55), so the default stays. The original closes its revolute
+    /// finger joints with PyBullet's torque limit 10 at a lever of about 0.14 m
+    /// (original-implementation.md §1.6).
     pub finger_force: f32,
     pub close_speed: f32,
     pub approach_height: f32,
@@ -261,7 +262,7 @@ impl Default for GripperConfig {
             finger_size: [0.01, 0.01, 0.05],
             finger_mass: 0.1,
             finger_friction: 1.0,
-            finger_force: 20.0,
+            finger_force: 10.0,
             close_speed: 0.15,
             approach_height: 0.10,
             descend_speed: 0.3,
