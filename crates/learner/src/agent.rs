@@ -116,7 +116,6 @@ pub struct Snapshot {
     opt2: (Vec<(Tensor, Tensor)>, i64),
 }
 
-/// Draws an index from unnormalised log-probabilities.
 /// q1's map (N, 1, H, W) rated as `agent.test_q1_smooth` rates it: each pixel's mean over the
 /// k × k window around it, over the pixels inside the image (edges average fewer); k ≤ 1: as is.
 pub fn smooth_pixels(q: &Tensor, k: usize) -> Tensor {
@@ -139,6 +138,7 @@ pub fn smooth_angles(q2: &[f32], per_pixel: usize, w: f64) -> Vec<f32> {
         .collect()
 }
 
+/// Draws an index from unnormalised log-probabilities.
 fn draw<R: Rng>(rng: &mut R, logits: &[f64]) -> usize {
     let m = logits.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let w: Vec<f64> = logits.iter().map(|l| (l - m).exp()).collect();
@@ -497,12 +497,14 @@ impl Agent {
             }
         }
         self.set_eval(true);
-        let out = tch::no_grad(|| -> Result<(Vec<f32>, Vec<f32>, Tensor)> {
+        // q1 itself, and its window mean only where test choices smooth it (`None`: rated as is).
+        let out = tch::no_grad(|| -> Result<(Vec<f32>, Option<Vec<f32>>, Tensor)> {
             let hm = self.heightmaps(&[heightmap]);
             let q = self.selection_q1_logits(&hm)?.sigmoid();
-            let rated = smooth_pixels(&q, if self.evaluating { self.cfg.agent.test_q1_smooth } else { 1 });
             let flat = |t: &Tensor| Vec::<f32>::try_from(&t.view([-1]).to_kind(Kind::Float).to_device(Device::Cpu)).map_err(LearnError::Torch);
-            Ok((flat(&q)?, flat(&rated)?, hm))
+            let k = if self.evaluating { self.cfg.agent.test_q1_smooth } else { 1 };
+            let rated = if k > 1 { Some(flat(&smooth_pixels(&q, k))?) } else { None };
+            Ok((flat(&q)?, rated, hm))
         });
         let (q1, q1_rated, hm) = match out {
             Ok(v) => v,
@@ -511,7 +513,8 @@ impl Agent {
                 return Err(e);
             }
         };
-        let logits: Vec<f64> = candidates.iter().map(|&(r, c)| q1_rated[r * n + c] as f64 / tau).collect();
+        let rated = q1_rated.as_ref().unwrap_or(&q1);
+        let logits: Vec<f64> = candidates.iter().map(|&(r, c)| rated[r * n + c] as f64 / tau).collect();
         // A pixel passes when its crop has something in its centre (with the crop check) and
         // some angle there is clear (with the finger-clearance check).
         let crop_check = self.cfg.agent.crop_check;
