@@ -169,6 +169,10 @@ pub struct EvalArgs {
     /// back to τ_test after a success (the paper used τ_train = 0.01; 0 = off)
     #[arg(long, default_value_t = 0.0)]
     pub tau_raise: f64,
+    /// not the paper's: leave the pixels within R (in row and column) of each grasp that failed
+    /// since the episode's last success out of the next choices (0 = off)
+    #[arg(long, value_name = "R", default_value_t = 0)]
+    pub avoid_repeats: usize,
     /// pixels q2 rates per choice (`agent.rerank_pixels`; default: the run's setting; 0 or 1:
     /// the paper's sequential choice)
     #[arg(long)]
@@ -201,6 +205,7 @@ pub struct EvalArgs {
 pub fn eval(args: &EvalArgs) -> Result<()> {
     anyhow::ensure!(args.grasps >= 1, "--grasps must be at least 1");
     anyhow::ensure!(args.tau_raise >= 0.0 && args.tau_raise.is_finite(), "--tau-raise must be a finite number ≥ 0");
+    anyhow::ensure!(args.avoid_repeats <= 1000, "--avoid-repeats {} is more pixels than any heightmap (0 = off)", args.avoid_repeats);
     let cfg_path = args.run.join("config.toml");
     let text = std::fs::read_to_string(&cfg_path).with_context(|| format!("{}: not a run folder", args.run.display()))?;
     let mut cfg = RunConfig::from_toml(&text).map_err(|e| anyhow::anyhow!("{}: invalid: {e}", cfg_path.display()))?;
@@ -243,7 +248,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     agent.use_schedules_at(weights);
     let mut env = sim::BinPickingEnv::new(cfg.sim.clone())?;
     let mut rng = stream(args.seed, 99, 0);
-    let protocol = EvalProtocol { tau: cfg.learner.agent.test_tau, adapt_steps: args.adapt_steps, tau_raise: args.tau_raise };
+    let protocol = EvalProtocol { tau: cfg.learner.agent.test_tau, adapt_steps: args.adapt_steps, tau_raise: args.tau_raise, avoid_repeats: args.avoid_repeats };
     let out = evaluate(&mut agent, &mut env, args.grasps, args.seed, &protocol, &mut rng)?;
     // Kept with the run, so that `symgrasp summary` can average it over seeds later; a run
     // folder that cannot be written to still gets its result printed.
@@ -253,6 +258,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         seed: args.seed,
         adapt_steps: args.adapt_steps,
         tau_raise: args.tau_raise,
+        avoid_repeats: args.avoid_repeats,
         rerank: args.rerank.map(|k| k.max(1)),
         ensemble: args.ensemble,
         half_angles: args.half_angles,

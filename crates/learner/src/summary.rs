@@ -31,6 +31,9 @@ pub struct EvalRecord {
     pub seed: u64,
     pub adapt_steps: usize,
     pub tau_raise: f64,
+    /// `--avoid-repeats` (0 in records written before it existed).
+    #[serde(default)]
+    pub avoid_repeats: usize,
     /// The settings the choices used where `eval` overrode the run's own (`None`: the run's):
     /// pixels q2 reranks (0 and 1 both mean the paper's sequential choice, recorded as 1)
     /// and the symmetry ensemble.
@@ -68,6 +71,9 @@ impl EvalRecord {
         }
         if self.tau_raise > 0.0 {
             s += &format!(", tau-raise {}", self.tau_raise);
+        }
+        if self.avoid_repeats > 0 {
+            s += &format!(", avoid-repeats {}", self.avoid_repeats);
         }
         if let Some(k) = self.rerank {
             s += &format!(", rerank {k}");

@@ -11,7 +11,7 @@
 use rand::rngs::StdRng;
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
-use sim::{BinPickingEnv, GraspAction, GraspEnv, SimConfig};
+use sim::{BinPickingEnv, GraspAction, GraspEnv, Grid, SimConfig};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -471,11 +471,17 @@ pub struct EvalProtocol {
     /// temperature rises by this much (it used τ_train), back to `tau` after a success, so a
     /// grasp that just failed in an unchanged scene is not simply tried again.
     pub tau_raise: f64,
+    /// Not the paper's: pixels (in row and column) around each grasp that failed since the
+    /// episode's last success that the next choices leave out of the action mask, so that a
+    /// near-greedy policy does not try a failed grasp again in a scene the failure hardly
+    /// changed (a third of test failures do); the whole mask where that would leave nothing;
+    /// 0 = off.
+    pub avoid_repeats: usize,
 }
 
 impl EvalProtocol {
     pub fn greedy(tau: f64) -> Self {
-        EvalProtocol { tau, adapt_steps: 0, tau_raise: 0.0 }
+        EvalProtocol { tau, adapt_steps: 0, tau_raise: 0.0, avoid_repeats: 0 }
     }
 }
 
@@ -580,7 +586,7 @@ fn evaluate_choices(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, s
         }
         let obs = env.observe();
         let hm = obs.heightmap.data.clone();
-        let mask = agent.mask_of(&obs.heightmap, env.view());
+        let mask = streak.avoiding(agent.mask_of(&obs.heightmap, env.view()));
         let c = agent.select(&hm, &mask, streak.tau, false, rng)?;
         let last_object = env.objects_left() == 1;
         let under = aimed_object(env, c.row, c.col);
@@ -637,41 +643,78 @@ fn evaluate_choices(agent: &mut Agent, env: &mut BinPickingEnv, grasps: usize, s
     })
 }
 
-/// The temperature of the next test grasp and the count of failures that re-tried the spot
-/// of the failure just before them.
+/// `mask` without the pixels within `radius` (in row and column) of any of `spots`; `mask`
+/// itself where that leaves nothing, or where `radius` is 0.
+pub fn leave_out(mask: Grid<bool>, spots: &[(usize, usize)], radius: usize) -> Grid<bool> {
+    if radius == 0 || spots.is_empty() {
+        return mask;
+    }
+    let mut out = mask.clone();
+    for &(r, c) in spots {
+        for rr in r.saturating_sub(radius)..r.saturating_add(radius).saturating_add(1).min(out.rows) {
+            for cc in c.saturating_sub(radius)..c.saturating_add(radius).saturating_add(1).min(out.cols) {
+                *out.get_mut(rr, cc) = false;
+            }
+        }
+    }
+    if out.data.iter().any(|&m| m) {
+        out
+    } else {
+        mask
+    }
+}
+
+/// The temperature of the next test grasp, the failed spots it avoids, and the count of
+/// failures that re-tried the spot of the failure just before them.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FailureStreak {
     base: f64,
     raise: f64,
     pub tau: f64,
-    last_failure: Option<(usize, usize)>,
+    avoid: usize,
+    /// The pixels of the grasps that failed since the last success, in this episode.
+    failed: Vec<(usize, usize)>,
     pub failures: usize,
     pub repeats: usize,
 }
 
 impl FailureStreak {
     pub fn new(protocol: &EvalProtocol) -> Self {
-        FailureStreak { base: protocol.tau, raise: protocol.tau_raise, tau: protocol.tau, last_failure: None, failures: 0, repeats: 0 }
+        FailureStreak {
+            base: protocol.tau,
+            raise: protocol.tau_raise,
+            tau: protocol.tau,
+            avoid: protocol.avoid_repeats,
+            failed: Vec::new(),
+            failures: 0,
+            repeats: 0,
+        }
     }
 
     /// A new scene: nothing to repeat yet, and the temperature starts over.
     pub fn new_episode(&mut self) {
-        self.last_failure = None;
+        self.failed.clear();
         self.tau = self.base;
     }
 
     pub fn record(&mut self, row: usize, col: usize, success: bool) {
         if success {
             self.tau = self.base;
-            self.last_failure = None;
+            self.failed.clear();
             return;
         }
         self.tau += self.raise;
         self.failures += 1;
-        if self.last_failure.is_some_and(|(r, c)| r.abs_diff(row) <= REPEAT_PX && c.abs_diff(col) <= REPEAT_PX) {
+        if self.failed.last().is_some_and(|&(r, c)| r.abs_diff(row) <= REPEAT_PX && c.abs_diff(col) <= REPEAT_PX) {
             self.repeats += 1;
         }
-        self.last_failure = Some((row, col));
+        self.failed.push((row, col));
+    }
+
+    /// The action mask without the pixels within `avoid_repeats` of a grasp that failed since
+    /// the last success; the mask itself when that leaves nothing (or avoiding is off).
+    pub fn avoiding(&self, mask: Grid<bool>) -> Grid<bool> {
+        leave_out(mask, &self.failed, self.avoid)
     }
 
     pub fn repeated_failures(&self) -> f64 {

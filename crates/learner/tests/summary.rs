@@ -50,6 +50,7 @@ fn record(success: f64, ensemble: Option<bool>) -> EvalRecord {
         seed: 1000,
         adapt_steps: 0,
         tau_raise: 0.0,
+        avoid_repeats: 0,
         rerank: None,
         ensemble,
         half_angles: None,
@@ -95,6 +96,13 @@ fn summary_averages_seeds_and_pairs_them() {
     // the recorded tests: two labels (with and without the ensemble), the later result of each
     let label = record(0.0, None).label();
     assert_eq!(label, "500 test grasps @300 (seed 1000)");
+    let avoiding = EvalRecord { avoid_repeats: 4, ..record(0.0, None) };
+    assert_eq!(avoiding.label(), "500 test grasps @300 (seed 1000), avoid-repeats 4", "a protocol of its own");
+    // A record written before the switch existed reads 0 (off) and keeps the plain label.
+    let mut old: serde_json::Value = serde_json::to_value(record(0.5, None)).unwrap();
+    old.as_object_mut().unwrap().remove("avoid_repeats");
+    let old: EvalRecord = serde_json::from_value(old).unwrap();
+    assert_eq!((old.avoid_repeats, old.label()), (0, label.clone()));
     assert_eq!(a.tests.len(), 2);
     assert!((a.tests[&label].mean - 0.72).abs() < 1e-12);
     assert!((a.tests[&record(0.0, Some(true)).label()].mean - 0.1).abs() < 1e-12);

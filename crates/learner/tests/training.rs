@@ -195,7 +195,7 @@ fn adaptation_during_evaluation_is_undone() {
     assert!(agent_state(&t.agent) != before);
     t.agent.restore(&snap);
     assert!(agent_state(&t.agent) == before);
-    let protocol = learner::train::EvalProtocol { tau: 0.002, adapt_steps: 2, tau_raise: 0.0 };
+    let protocol = learner::train::EvalProtocol { tau: 0.002, adapt_steps: 2, tau_raise: 0.0, avoid_repeats: 0 };
     let grasps = 6;
     let out = learner::train::evaluate(&mut t.agent, &mut sim::BinPickingEnv::new(cfg.sim.clone()).unwrap(), grasps, 9, &protocol, &mut rng).unwrap();
     let failures = grasps - (out.success_rate * grasps as f64).round() as usize;
@@ -249,7 +249,7 @@ fn evaluation_counts_the_grasps_at_the_last_object() {
 #[test]
 fn failure_streak_raises_the_temperature_and_counts_repeats() {
     use learner::train::{EvalProtocol, FailureStreak};
-    let mut s = FailureStreak::new(&EvalProtocol { tau: 0.002, adapt_steps: 0, tau_raise: 0.01 });
+    let mut s = FailureStreak::new(&EvalProtocol { tau: 0.002, adapt_steps: 0, tau_raise: 0.01, avoid_repeats: 0 });
     s.record(50, 50, false);
     assert!((s.tau - 0.012).abs() < 1e-12);
     s.record(53, 46, false); // within 4 px in both: a repeat
@@ -268,6 +268,50 @@ fn failure_streak_raises_the_temperature_and_counts_repeats() {
     let mut g = FailureStreak::new(&EvalProtocol::greedy(0.002));
     g.record(1, 1, false);
     assert_eq!(g.tau, 0.002);
+}
+
+/// `--avoid-repeats R`: the next choices leave out every pixel within R (row and column) of
+/// each grasp that failed since the last success, the spots pile up over a streak and go after
+/// a success or in a new episode, a mask the spots would empty stays whole, and off (R = 0)
+/// the mask is untouched.
+#[test]
+fn failure_streak_leaves_failed_spots_out_of_the_mask() {
+    use learner::train::{EvalProtocol, FailureStreak};
+    use sim::Grid;
+    let full = Grid::filled(20, 20, true);
+    let left = |m: &Grid<bool>| m.data.iter().filter(|&&x| x).count();
+    let mut s = FailureStreak::new(&EvalProtocol { avoid_repeats: 2, ..EvalProtocol::greedy(0.002) });
+    assert_eq!(s.avoiding(full.clone()), full, "nothing has failed yet");
+    s.record(10, 10, false);
+    let m = s.avoiding(full.clone());
+    assert_eq!(left(&m), 400 - 25);
+    for (r, c) in [(8, 8), (12, 12), (8, 12), (10, 10)] {
+        assert!(!m[(r, c)], "({r}, {c}) is within 2 px of the failure");
+    }
+    for (r, c) in [(7, 10), (10, 13), (13, 13)] {
+        assert!(m[(r, c)], "({r}, {c}) is not");
+    }
+    // A second failure at the edge adds its clipped window; the first stays out.
+    s.record(0, 19, false);
+    let m = s.avoiding(full.clone());
+    assert_eq!(left(&m), 400 - 25 - 9);
+    assert!(!m[(10, 10)] && !m[(0, 19)] && !m[(2, 17)] && m[(3, 19)]);
+    // The mask's own holes stay holes.
+    let mut holed = full.clone();
+    *holed.get_mut(19, 0) = false;
+    assert!(!s.avoiding(holed)[(19, 0)]);
+    // A mask that only the failed spots cover is kept whole.
+    let mut only = Grid::filled(20, 20, false);
+    *only.get_mut(11, 11) = true;
+    assert_eq!(s.avoiding(only.clone()), only);
+    s.record(5, 5, true);
+    assert_eq!(s.avoiding(full.clone()), full, "a success forgets the failed spots");
+    s.record(5, 5, false);
+    s.new_episode();
+    assert_eq!(s.avoiding(full.clone()), full, "so does a new episode");
+    let mut off = FailureStreak::new(&EvalProtocol::greedy(0.002));
+    off.record(10, 10, false);
+    assert_eq!(off.avoiding(full.clone()), full);
 }
 
 /// A refused learner or simulator config names its problem and leaves no run folder behind.
