@@ -205,7 +205,6 @@ pub struct EvalArgs {
 pub fn eval(args: &EvalArgs) -> Result<()> {
     anyhow::ensure!(args.grasps >= 1, "--grasps must be at least 1");
     anyhow::ensure!(args.tau_raise >= 0.0 && args.tau_raise.is_finite(), "--tau-raise must be a finite number ≥ 0");
-    anyhow::ensure!(args.avoid_repeats <= 1000, "--avoid-repeats {} is more pixels than any heightmap (0 = off)", args.avoid_repeats);
     let cfg_path = args.run.join("config.toml");
     let text = std::fs::read_to_string(&cfg_path).with_context(|| format!("{}: not a run folder", args.run.display()))?;
     let mut cfg = RunConfig::from_toml(&text).map_err(|e| anyhow::anyhow!("{}: invalid: {e}", cfg_path.display()))?;
@@ -233,6 +232,13 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         "--adapt-steps needs q2's own 8 angles (adaptation trains on the executed one): use it with --half-angles false"
     );
     let view = cfg.sim.view;
+    // A window as wide as the heightmap leaves nothing, so the rule would silently be off.
+    anyhow::ensure!(
+        args.avoid_repeats < view.pixels,
+        "--avoid-repeats {} must be below the run's heightmap side, {} pixels (0 = off)",
+        args.avoid_repeats,
+        view.pixels
+    );
     let mut agent = Agent::new(&cfg.learner, view.pixels, view.action_border, device(&args.device)?)?.with_sim_rules(&cfg.sim)?;
     let (weights, p1, p2) = if args.weights == "latest" {
         let ck = checkpoint_dir(&args.run);
