@@ -36,14 +36,19 @@ impl RunConfig {
     /// A run's `config.toml`, read so that it resumes and evaluates as it was trained: a key
     /// added later with a default that differs from what the run used is filled with the old
     /// value. Runs written before pad torsion existed (stop 14) had none, and its default is
-    /// 3 mm since stop 16.
+    /// 3 mm since stop 16; runs written before stop 57 sized their mesh objects once, in the
+    /// mesh's own frame, and the default is the original's drop-pose rule since.
     pub fn from_toml(text: &str) -> std::result::Result<RunConfig, String> {
         let mut v: toml::Value = toml::from_str(text).map_err(|e| e.to_string())?;
         if let Some(sim) = v.get_mut("sim").and_then(|s| s.as_table_mut()) {
-            let gripper = sim.entry("gripper").or_insert_with(|| toml::Value::Table(Default::default()));
-            if let Some(g) = gripper.as_table_mut() {
-                g.entry("pad_torsion_radius").or_insert(toml::Value::Float(0.0));
-            }
+            let mut old_value = |table: &str, key: &str, value: toml::Value| {
+                let t = sim.entry(table).or_insert_with(|| toml::Value::Table(Default::default()));
+                if let Some(t) = t.as_table_mut() {
+                    t.entry(key).or_insert(value);
+                }
+            };
+            old_value("gripper", "pad_torsion_radius", toml::Value::Float(0.0));
+            old_value("objects", "mesh_scale_rule", toml::Value::String("mesh_frame".into()));
         }
         v.try_into().map_err(|e: toml::de::Error| e.to_string())
     }

@@ -346,3 +346,21 @@ fn run_configs_written_before_pad_torsion_resume_without_it() {
     let err = RunConfig::from_toml("[learner\n").unwrap_err();
     assert!(err.contains("line 1"), "{err}");
 }
+
+/// The same for the mesh scale rule: a run written before stop 57 sized its meshes in their
+/// own frame and keeps doing so; a new run gets the original's drop-pose rule.
+#[test]
+fn run_configs_written_before_the_drop_pose_scale_keep_the_mesh_frame() {
+    use sim::config::MeshScaleRule;
+    let fresh = RunConfig { learner: LearnerConfig::fast(), sim: SimConfig::default() };
+    assert_eq!(fresh.sim.objects.mesh_scale_rule, MeshScaleRule::DropPose);
+    let text = toml::to_string(&fresh).unwrap();
+    assert_eq!(RunConfig::from_toml(&text).unwrap(), fresh);
+    let old: String = text.lines().filter(|l| !l.starts_with("mesh_scale_rule")).map(|l| format!("{l}\n")).collect();
+    assert_ne!(old, text, "the key was written");
+    let read = RunConfig::from_toml(&old).unwrap();
+    assert_eq!(read.sim.objects.mesh_scale_rule, MeshScaleRule::MeshFrame);
+    let mut back = read.clone();
+    back.sim.objects.mesh_scale_rule = MeshScaleRule::DropPose;
+    assert_eq!(back, fresh);
+}

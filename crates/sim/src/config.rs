@@ -131,6 +131,25 @@ pub struct ObjectConfig {
     pub max_part_vertices: usize,
     /// Object colours are drawn uniformly per channel from this range (the paper: [0.6, 1]).
     pub color_range: [f32; 2],
+    /// Which box the paper's size bounds (second-largest edge ≤ 15 cm, volume ≤ 6e-4 m³,
+    /// smallest edge ≥ 1.4 cm) are applied to when a mesh is brought to size.
+    pub mesh_scale_rule: MeshScaleRule,
+    /// With `mesh_scale_rule = "drop_pose"`: what PyBullet's `getAABB` adds on every side of a
+    /// mesh's box, metres (its collision margins: +3 mm per side, bulletphysics/bullet3 #2328).
+    pub aabb_padding: f32,
+}
+
+/// How a mesh object's scale is chosen (original-implementation.md §1.4).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MeshScaleRule {
+    /// Once per mesh, on the box of the mesh in its own frame, at load time (the default
+    /// until stop 57; runs written before then keep it).
+    MeshFrame,
+    /// The original code's rule: per dropped object, on its world-frame box at the drop pose
+    /// (so an object dropped at 45° of yaw measures wider and is often shrunk further), with
+    /// `aabb_padding` added on every side, as `pb.getAABB` reports it.
+    DropPose,
 }
 
 impl Default for ObjectConfig {
@@ -144,6 +163,10 @@ impl Default for ObjectConfig {
             max_mesh_parts: 8,
             max_part_vertices: 16,
             color_range: [0.6, 1.0],
+            // The original's rule since stop 57 (docs/experiments.md): its objects are on
+            // average 0.92 of the load-time rule's size, GraspNet 000 0.76.
+            mesh_scale_rule: MeshScaleRule::DropPose,
+            aabb_padding: 0.003,
         }
     }
 }
@@ -385,6 +408,7 @@ impl SimConfig {
                 o.max_mesh_parts, o.max_part_vertices
             ));
         }
+        finite_in("objects.aabb_padding", o.aabb_padding, 0.0, 0.05)?;
         let d = &self.drop;
         positive_up_to("drop.height", d.height, 10.0)?;
         finite_in("drop.xy_range", d.xy_range, 0.0, v.size)?;

@@ -8,12 +8,12 @@ use rapier3d::prelude::*;
 use serde::Serialize;
 use std::time::Instant;
 
-use crate::config::{DropOrientation, ObjectSource, SimConfig};
+use crate::config::{DropOrientation, MeshScaleRule, ObjectSource, SimConfig};
 use crate::error::{Result, SimError};
 use crate::grasp::{grasp_height, GraspReport};
 use crate::grid::{Grid, View};
 use crate::mask::action_mask;
-use crate::mesh::load_dir;
+use crate::mesh::{load_dir, paper_scale_padded};
 use crate::procedural::random_object;
 use crate::render::Frame;
 use crate::scene::Scene;
@@ -86,10 +86,18 @@ pub trait GraspEnv {
     fn view(&self) -> &View;
 }
 
+/// An object drawn for a reset, before its drop pose is known.
+enum Drawn {
+    Procedural(ObjectShape),
+    Library(usize),
+}
+
 /// The simulated bin-picking environment.
 pub struct BinPickingEnv {
     config: SimConfig,
     library: Vec<ObjectShape>,
+    /// Each library object's scale against its file (`MeshLibrary::scales`).
+    library_scales: Vec<f32>,
     /// Mesh files that could not be used, kept for the caller to report.
     pub skipped_meshes: Vec<SimError>,
     scene: Scene,
@@ -103,11 +111,11 @@ impl BinPickingEnv {
     /// Validates the config and loads the object meshes (if any). Call `reset` before use.
     pub fn new(config: SimConfig) -> Result<Self> {
         config.validate()?;
-        let (library, skipped) = match &config.objects.source {
-            ObjectSource::Procedural => (Vec::new(), Vec::new()),
+        let (library, library_scales, skipped) = match &config.objects.source {
+            ObjectSource::Procedural => (Vec::new(), Vec::new(), Vec::new()),
             ObjectSource::MeshDir(dir) => {
                 let lib = load_dir(dir, config.objects.max_mesh_parts, config.objects.max_part_vertices)?;
-                (lib.objects, lib.skipped)
+                (lib.objects, lib.scales, lib.skipped)
             }
         };
         let scene = Scene::new(&config);
@@ -115,6 +123,7 @@ impl BinPickingEnv {
         Ok(BinPickingEnv {
             config,
             library,
+            library_scales,
             skipped_meshes: skipped,
             scene,
             obs,
@@ -133,6 +142,7 @@ impl BinPickingEnv {
         BinPickingEnv {
             config: self.config.clone(),
             library: self.library.clone(),
+            library_scales: self.library_scales.clone(),
             skipped_meshes: Vec::new(),
             scene,
             obs,
@@ -159,13 +169,34 @@ impl BinPickingEnv {
         self.scene.objects.len()
     }
 
-    fn draw_object(&mut self) -> (ObjectShape, Option<f32>) {
+    /// The next object of a reset: a procedural one, or a library object, whose size may
+    /// depend on the pose it is dropped at (`library_object_at`).
+    fn draw_object(&mut self) -> Drawn {
         if self.library.is_empty() {
-            (random_object(&mut self.rng), None)
+            Drawn::Procedural(random_object(&mut self.rng))
         } else {
-            let i = self.rng.random_range(0..self.library.len());
-            (self.library[i].clone(), Some(self.config.objects.mesh_mass))
+            Drawn::Library(self.rng.random_range(0..self.library.len()))
         }
+    }
+
+    /// Library object `i` at the size it gets when dropped at `rotation`: as loaded under
+    /// `MeshScaleRule::MeshFrame`; under `DropPose` the paper's loop is run again on its
+    /// world-frame box at that rotation, padded as PyBullet's `getAABB` pads it, as the
+    /// original does for every object it creates (grasp_net_obj.py: the body is created at
+    /// its drop pose, then `getAABB` is tested and the scale shrunk until the bounds hold).
+    fn library_object_at(&self, i: usize, rotation: Rotation) -> ObjectShape {
+        let shape = &self.library[i];
+        if self.config.objects.mesh_scale_rule == MeshScaleRule::MeshFrame {
+            return shape.clone();
+        }
+        let base = self.library_scales[i];
+        let (lo, hi) = shape.clone().rotated(rotation).local_aabb();
+        let file_box = ((hi - lo) / base).to_array();
+        // The loaded object met the bounds in its own frame, so the loop has an answer on
+        // any box of it; a shape it cannot rescale (none from the loader) stays as loaded.
+        paper_scale_padded(file_box, self.config.objects.aabb_padding)
+            .and_then(|s| if (s - base).abs() <= 1e-6 * base { Some(shape.clone()) } else { shape.scaled(s / base) })
+            .unwrap_or_else(|| shape.clone())
     }
 
     /// Renders the scene and applies the depth-noise model.
@@ -273,7 +304,7 @@ impl GraspEnv for BinPickingEnv {
         let [clo, chi] = self.config.objects.color_range;
         let interval = (d.interval_s * self.config.physics.rate_hz).round() as usize;
         for id in 1..=self.config.objects.count {
-            let (shape, mass) = self.draw_object();
+            let drawn = self.draw_object();
             let xy = [cx + self.rng.random_range(-d.xy_range..=d.xy_range), cy + self.rng.random_range(-d.xy_range..=d.xy_range)];
             let yaw = Rotation::from_rotation_z(self.rng.random_range(0.0..std::f32::consts::TAU));
             let rot = match d.orientation {
@@ -287,6 +318,10 @@ impl GraspEnv for BinPickingEnv {
                     );
                     q.normalize()
                 }
+            };
+            let (shape, mass) = match drawn {
+                Drawn::Procedural(shape) => (shape, None),
+                Drawn::Library(i) => (self.library_object_at(i, rot), Some(self.config.objects.mesh_mass)),
             };
             let color = [0; 3].map(|_| self.rng.random_range(clo..=chi));
             let pose = Pose::from_parts(Vector::new(xy[0], xy[1], d.height), rot);

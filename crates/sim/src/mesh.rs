@@ -21,14 +21,21 @@ const MIN_PART_THICKNESS: f32 = 1e-4;
 /// starting from 1, shrink ×0.8 while the second-largest edge is over 0.15 m, ×0.85 while
 /// the volume is over 6e-4 m³, grow ÷0.95 while the smallest edge is under 1.4 cm.
 pub fn paper_scale(extents: [f32; 3]) -> Option<f32> {
+    paper_scale_padded(extents, 0.0)
+}
+
+/// The same loop on a box measured as PyBullet's `getAABB` reports it: every scaled edge
+/// plus `padding` on both sides (the original tests `getAABB` of the scaled body).
+pub fn paper_scale_padded(extents: [f32; 3], padding: f32) -> Option<f32> {
     let mut e = extents;
     e.sort_by(|a, b| a.total_cmp(b));
-    if !(e[0] > 0.0) || e.iter().any(|v| !v.is_finite()) {
+    if !(e[0] > 0.0) || e.iter().any(|v| !v.is_finite()) || !(padding >= 0.0 && padding.is_finite()) {
         return None;
     }
+    let grow = 2.0 * padding;
     let mut s = 1.0f32;
     for _ in 0..10_000 {
-        let (a, b, c) = (e[0] * s, e[1] * s, e[2] * s);
+        let (a, b, c) = (e[0] * s + grow, e[1] * s + grow, e[2] * s + grow);
         if b > MAX_SECOND_EDGE {
             s *= 0.8;
         } else if a * b * c > MAX_AABB_VOLUME {
@@ -163,6 +170,12 @@ pub fn decimate(points: &[Vector], max: usize) -> Vec<Vector> {
 /// Loads one OBJ file as an object, rescaled and centred on its bounding-box centre, with at
 /// most `max_parts` convex parts (see [`merge_parts`]).
 pub fn load_obj(path: &Path, max_parts: usize, max_vertices: usize) -> Result<ObjectShape> {
+    load_obj_scaled(path, max_parts, max_vertices).map(|(o, _)| o)
+}
+
+/// `load_obj`, with the scale the paper's loop gave the file's own box (what the loaded
+/// object's coordinates are the file's times).
+pub fn load_obj_scaled(path: &Path, max_parts: usize, max_vertices: usize) -> Result<(ObjectShape, f32)> {
     let opts = tobj::LoadOptions { single_index: false, triangulate: false, ..Default::default() };
     let (models, _materials) = tobj::load_obj(path, &opts).map_err(|e| mesh_err(path, format!("not a readable OBJ file: {e}")))?;
     let mut parts_pts: Vec<Vec<Vector>> = Vec::new();
@@ -221,7 +234,7 @@ pub fn load_obj(path: &Path, max_parts: usize, max_vertices: usize) -> Result<Ob
         .or_else(|| path.file_stem())
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_else(|| "mesh".into());
-    Ok(ObjectShape { name, parts })
+    Ok((ObjectShape { name, parts }, scale))
 }
 
 /// Every `*.obj` below `dir` (recursively, in sorted path order).
@@ -247,6 +260,8 @@ pub fn find_obj_files(dir: &Path) -> Result<Vec<PathBuf>> {
 /// The objects of a folder, plus the files that were skipped and why.
 pub struct MeshLibrary {
     pub objects: Vec<ObjectShape>,
+    /// Each object's scale against its file (`load_obj_scaled`), in the order of `objects`.
+    pub scales: Vec<f32>,
     pub skipped: Vec<SimError>,
 }
 
@@ -257,10 +272,13 @@ pub fn load_dir(dir: &Path, max_parts: usize, max_vertices: usize) -> Result<Mes
     if files.is_empty() {
         return Err(SimError::ObjectFolder { path: dir.to_path_buf(), reason: "contains no *.obj file".into() });
     }
-    let mut lib = MeshLibrary { objects: Vec::new(), skipped: Vec::new() };
+    let mut lib = MeshLibrary { objects: Vec::new(), scales: Vec::new(), skipped: Vec::new() };
     for f in files {
-        match load_obj(&f, max_parts, max_vertices) {
-            Ok(o) => lib.objects.push(o),
+        match load_obj_scaled(&f, max_parts, max_vertices) {
+            Ok((o, scale)) => {
+                lib.objects.push(o);
+                lib.scales.push(scale);
+            }
             Err(e) => lib.skipped.push(e),
         }
     }

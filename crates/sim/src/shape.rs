@@ -85,6 +85,21 @@ impl ObjectShape {
         (lo, hi)
     }
 
+    /// The same object scaled by `factor` about its origin; None unless every part is a
+    /// convex hull (what the mesh loader makes; only mesh objects are rescaled at a drop).
+    pub fn scaled(&self, factor: f32) -> Option<Self> {
+        let parts = self
+            .parts
+            .iter()
+            .map(|p| {
+                let pts: Vec<Vector> = p.shape.as_convex_polyhedron()?.points().iter().map(|v| *v * factor).collect();
+                let pose = Pose { translation: p.pose.translation * factor, ..p.pose };
+                Some(Part { pose, shape: SharedShape::convex_hull(&pts)? })
+            })
+            .collect::<Option<Vec<_>>>()?;
+        Some(ObjectShape { name: self.name.clone(), parts })
+    }
+
     /// The same object turned by `rotation` about its origin.
     pub fn rotated(mut self, rotation: Rotation) -> Self {
         let r = Pose::from_rotation(rotation);

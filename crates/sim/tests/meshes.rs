@@ -1,6 +1,6 @@
 //! Mesh loading: rescaling, compounds, and every kind of bad file reported by path.
 
-use sim::mesh::{load_dir, load_obj, paper_scale, MAX_AABB_VOLUME, MAX_SECOND_EDGE, MIN_EDGE};
+use sim::mesh::{load_dir, load_obj, paper_scale, paper_scale_padded, MAX_AABB_VOLUME, MAX_SECOND_EDGE, MIN_EDGE};
 use sim::{BinPickingEnv, GraspEnv, SimConfig};
 use std::path::{Path, PathBuf};
 
@@ -117,6 +117,53 @@ fn bad_meshes_are_reported_with_their_path() {
     assert!(e.contains("no *.obj") && e.contains(&none.display().to_string()), "{e}");
 }
 
+/// The original's box is PyBullet's `getAABB`: the scaled edges plus a margin on both sides.
+/// A box that meets the bounds as it is (9.5 × 12.4 × 4.2 cm, GraspNet 000's size here:
+/// 4.95e-4 m³) fails the volume bound once 3 mm are added on every side (6.3e-4 m³) and is
+/// shrunk ×0.85; a box turned 45° about z measures wider and is shrunk where it would not be.
+#[test]
+fn the_padded_rule_measures_the_box_pybullet_reports() {
+    let box000 = [0.095, 0.124, 0.042];
+    assert_eq!(paper_scale_padded(box000, 0.0), paper_scale(box000));
+    assert_eq!(paper_scale(box000), Some(1.0));
+    let s = paper_scale_padded(box000, 0.003).unwrap();
+    assert!((s - 0.85).abs() < 1e-6, "{s}");
+    // 10 × 14 × 3 cm fits in its own frame; its world box at 45° of yaw is 17 × 17 cm.
+    let flat = [0.10, 0.14, 0.03];
+    assert_eq!(paper_scale(flat), Some(1.0));
+    let turned = (0.10 + 0.14) / std::f32::consts::SQRT_2;
+    assert!((paper_scale([turned, turned, 0.03]).unwrap() - 0.8).abs() < 1e-6);
+    assert_eq!(paper_scale_padded(box000, f32::NAN), None);
+    assert_eq!(paper_scale_padded(box000, -0.001), None);
+}
+
+/// `objects.mesh_scale_rule = "drop_pose"` sizes each dropped mesh object on its padded
+/// world box: the 9.5 × 12.4 × 4.2 cm box, dropped alone, rests flat 4.2 cm tall under the
+/// load-time rule and at most 0.85 of that under the original's.
+#[test]
+fn drop_pose_rule_shrinks_a_box_that_only_fits_unpadded() {
+    let d = temp_dir("droppose");
+    std::fs::write(d.join("b.obj"), box_obj("b", [0.0, 0.0, 0.0], [0.095, 0.124, 0.042])).unwrap();
+    let top = |rule: &str| {
+        let mut cfg: SimConfig = toml::from_str(&format!("[objects]\ncount = 1\nmesh_scale_rule = \"{rule}\"\n")).unwrap();
+        cfg = cfg.with_objects(Some(d.to_path_buf()));
+        let mut env = BinPickingEnv::new(cfg).unwrap();
+        env.reset(3).unwrap();
+        let obs = env.observe();
+        sim::grid::object_top(&obs.heightmap, &obs.ids, 1)
+    };
+    let (frame, dropped) = (top("mesh_frame"), top("drop_pose"));
+    assert!((frame - 0.042).abs() < 0.003, "flat box top {frame}");
+    // At least the padding's ×0.85 at any yaw; more where the drop's yaw widens its box
+    // (this seed's ×0.8 × 0.85: 2.8 cm).
+    assert!(dropped < 0.85 * 0.042 + 0.002 && dropped > 0.5 * 0.042, "shrunk box top {dropped} (load-time rule: {frame})");
+    let bad: Result<SimConfig, _> = toml::from_str("[objects]\nmesh_scale_rule = \"pybullet\"\n");
+    assert!(bad.is_err());
+    let mut cfg = SimConfig::default();
+    cfg.objects.aabb_padding = 0.2;
+    assert!(cfg.validate().unwrap_err().to_string().contains("objects.aabb_padding"));
+}
+
 /// The paper's 86 GraspNet-1B hulls in ../shared, or None (the test is skipped) where it is
 /// absent. scripts/test.sh sets SYMGRASP_SHARED_REQUIRED where ../shared exists: then a miss
 /// is a wrong path and fails.
@@ -147,8 +194,9 @@ fn graspnet_objects_load_and_drop() {
     assert!(info.objects >= 14, "{info:?}");
 }
 
-/// Why the default opening is 10 cm: GraspNet 000, rescaled to 4.2 × 9.5 × 12.4 cm, comes to
-/// rest flat, 9.5 cm across its narrow side. Alone in the tray and grasped at its centroid
+/// Why the default opening is 10 cm: GraspNet 000, rescaled in its own frame to 4.2 × 9.5 ×
+/// 12.4 cm (the load-time size; the drop-pose rule of stop 57 drops it at 0.85 or less of
+/// that), comes to rest flat, 9.5 cm across its narrow side. Alone in the tray and grasped at its centroid
 /// across that side, the default gripper lifts it at every yaw tried; with the 8.5 cm opening
 /// (the default until stop 54) it never does (needs ../shared; skipped cleanly without it).
 #[test]
