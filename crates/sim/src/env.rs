@@ -192,8 +192,9 @@ impl BinPickingEnv {
         let base = self.library_scales[i];
         let (lo, hi) = shape.clone().rotated(rotation).local_aabb();
         let file_box = ((hi - lo) / base).to_array();
-        // The loaded object met the bounds in its own frame, so the loop has an answer on
-        // any box of it; a shape it cannot rescale (none from the loader) stays as loaded.
+        // Where the loop does not settle on this box (bounds that contradict each other for
+        // its proportions: the original would loop forever) the object keeps its load-time
+        // size, as it does where it is not made of hulls (the loader's always are).
         paper_scale_padded(file_box, self.config.objects.aabb_padding)
             .and_then(|s| if (s - base).abs() <= 1e-6 * base { Some(shape.clone()) } else { shape.scaled(s / base) })
             .unwrap_or_else(|| shape.clone())
