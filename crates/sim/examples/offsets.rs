@@ -4,7 +4,8 @@
 //! the success count at each offset over the yaws tried.
 //!
 //! cargo run --release -p symgrasp-sim --example offsets -- OBJECTS_DIR NAME[,NAME…] YAWS [SIM_TOML]
-//! (environment: OFFSETS_AT=x,y drop point, OFFSETS_ANGLES=N snap θ to kπ/N, OFFSETS_VERBOSE)
+//! (NAME `all`: every mesh of the folder, with a total at the end; environment: OFFSETS_AT=x,y
+//! drop point, OFFSETS_ANGLES=N snap θ to kπ/N, OFFSETS_CM=a,b,… the offsets, OFFSETS_VERBOSE)
 use sim::grid::{object_pixels, object_top, principal_axis};
 use sim::mesh::load_dir;
 use sim::{BinPickingEnv, GraspAction, GraspEnv, SimConfig, SimError};
@@ -13,7 +14,6 @@ use rapier3d::prelude::*;
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let a: Vec<String> = std::env::args().collect();
     let dir = std::path::PathBuf::from(&a[1]);
-    let names: Vec<&str> = a[2].split(',').collect();
     let yaws: usize = a[3].parse()?;
     let cfg: SimConfig = match a.get(4) {
         Some(p) => toml::from_str(&std::fs::read_to_string(p)?)?,
@@ -22,7 +22,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let lib = load_dir(&dir, cfg.objects.max_mesh_parts, cfg.objects.max_part_vertices)?;
     let mut env = BinPickingEnv::new(cfg.clone())?;
     let res = cfg.view.size / cfg.view.pixels as f32;
-    let offsets_cm = [0.0f32, 1.5, 3.0, 4.5, 6.0, 8.0];
+    // OFFSETS_CM=a,b,…: the offsets tried (default −8 to 8 cm, both ways along the major axis).
+    let offsets_cm: Vec<f32> = match std::env::var("OFFSETS_CM") {
+        Ok(s) => s.split(',').map(|v| v.parse()).collect::<Result<_, _>>()?,
+        Err(_) => vec![-8.0, -6.0, -4.5, -3.0, -1.5, 0.0, 1.5, 3.0, 4.5, 6.0, 8.0],
+    };
     // OFFSETS_AT=x,y: where the object is dropped (metres from the tray centre; default the centre).
     let at: Vec<f32> = match std::env::var("OFFSETS_AT") {
         Ok(s) => s.split(',').map(|v| v.parse()).collect::<Result<_, _>>()?,
@@ -42,8 +46,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Some(n) => (theta / (std::f32::consts::PI / n)).round() * (std::f32::consts::PI / n),
         None => theta,
     };
-    for name in names {
-        let obj = lib.objects.iter().find(|o| o.name.contains(name)).ok_or(format!("no mesh named {name}"))?;
+    // NAME "all": every mesh of the folder.
+    let names: Vec<String> =
+        if a[2] == "all" { lib.objects.iter().map(|o| o.name.clone()).collect() } else { a[2].split(',').map(String::from).collect() };
+    let (mut total, mut total_wins, mut total_empty) = (0usize, 0usize, 0usize);
+    for name in &names {
+        let obj = lib.objects.iter().find(|o| o.name.contains(name.as_str())).ok_or(format!("no mesh named {name}"))?;
         let mut wins = vec![0usize; offsets_cm.len()];
         let mut lengths = Vec::new();
         for y in 0..yaws {
@@ -72,15 +80,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     Err(e) => return Err(e.into()),
                 };
                 wins[k] += o.report.success as usize;
+                total += 1;
+                total_wins += o.report.success as usize;
+                total_empty += o.report.closed_empty as usize;
                 if verbose {
                     let r = &o.report;
-                    println!("  yaw {yaw:.1} offset {d}: success {} blocked {} empty {} target_z {:.4} reached_z {:.4} top {:.4}",
-                        r.success, r.blocked, r.closed_empty, r.target_z, r.reached_z, object_top(&obs.heightmap, &obs.ids, 1));
+                    println!("  yaw {yaw:.1} offset {d}: success {} blocked {} empty {} target_z {:.4} reached_z {:.4} top {:.4} closed {:.4} peak {:.4} turn {:?} hit {:?}",
+                        r.success, r.blocked, r.closed_empty, r.target_z, r.reached_z, object_top(&obs.heightmap, &obs.ids, 1), r.closed_opening, r.peak_rise, r.turn_while_held, r.hit_objects);
                 }
             }
         }
         let len = lengths.iter().sum::<f32>() / lengths.len().max(1) as f32;
         println!("{name} length {len:.1} cm: successes at offsets {offsets_cm:?} cm = {wins:?} of {yaws}");
     }
+    println!("all: {total_wins} of {total} lifted, {total_empty} closed on nothing");
     Ok(())
 }

@@ -33,7 +33,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut dropped = [0usize; 3];
     let pi = std::f32::consts::PI;
     let policy = std::env::var("PROBE_POLICY").ok();
-    // PROBE_DUMP=FILE: one JSON line per attempt (target object, its top, heights, outcome).
+    // PROBE_DUMP=FILE: one JSON line per attempt (target object and its name, its top, heights, outcome).
     let mut dump = match std::env::var("PROBE_DUMP") { Ok(p) => Some(std::fs::File::create(p)?), Err(_) => None };
     for _ in 0..attempts {
         if env.done().is_some() {
@@ -79,13 +79,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             Some(e) if e.to_degrees() < 25.0 => 1,
             Some(_) => 2,
         };
+        let name = env.scene().objects.iter().find(|o| o.id == id).map(|o| o.name.clone());
         let o = env.step(GraspAction { row: r as f32, col: c as f32, theta })?;
         if let Some(d) = dump.as_mut() {
             use std::io::Write;
             // The target's highest visible point, in the observation the grasp was chosen on.
             let target_top = if id != 0 { sim::grid::object_top(&obs.heightmap, &obs.ids, id) } else { 0.0 };
             let rep = &o.report;
-            writeln!(d, "{}", serde_json::json!({"id": id, "top": target_top, "pix_h": obs.heightmap.get(r, c), "bucket": b, "success": rep.success, "object": rep.object, "blocked": rep.blocked, "empty": rep.closed_empty, "tz": rep.target_z, "rz": rep.reached_z, "hit": rep.hit_objects, "tray": rep.hit_tray}))?;
+            writeln!(d, "{}", serde_json::json!({"id": id, "name": name, "top": target_top, "pix_h": obs.heightmap.get(r, c), "bucket": b, "success": rep.success, "object": rep.object, "blocked": rep.blocked, "empty": rep.closed_empty, "tz": rep.target_z, "rz": rep.reached_z, "hit": rep.hit_objects, "tray": rep.hit_tray}))?;
         }
         n[b] += 1;
         let rep = &o.report;
