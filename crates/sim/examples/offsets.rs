@@ -46,12 +46,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Some(n) => (theta / (std::f32::consts::PI / n)).round() * (std::f32::consts::PI / n),
         None => theta,
     };
-    // NAME "all": every mesh of the folder.
-    let names: Vec<String> =
-        if a[2] == "all" { lib.objects.iter().map(|o| o.name.clone()).collect() } else { a[2].split(',').map(String::from).collect() };
+    // NAME "all": every mesh of the folder; otherwise the first mesh whose name contains each NAME.
+    let chosen: Vec<&sim::shape::ObjectShape> = if a[2] == "all" {
+        lib.objects.iter().collect()
+    } else {
+        a[2].split(',')
+            .map(|name| lib.objects.iter().find(|o| o.name.contains(name)).ok_or(format!("no mesh named {name}")))
+            .collect::<Result<_, _>>()?
+    };
     let (mut total, mut total_wins, mut total_empty) = (0usize, 0usize, 0usize);
-    for name in &names {
-        let obj = lib.objects.iter().find(|o| o.name.contains(name.as_str())).ok_or(format!("no mesh named {name}"))?;
+    for obj in chosen {
+        let name = &obj.name;
         let mut wins = vec![0usize; offsets_cm.len()];
         let mut lengths = Vec::new();
         for y in 0..yaws {
