@@ -9,7 +9,7 @@
 //! (the files must come from networks of that run's configuration; the mean is taken in f64)
 mod common;
 use common::*;
-use learner::networks::EquiNet;
+use learner::networks::{copy_vars, paste_vars, EquiNet};
 use std::path::Path;
 use tch::{Kind, Tensor};
 
@@ -18,24 +18,18 @@ fn average<N: EquiNet>(net: &mut N, files: &[String], out: &Path) -> Res<()> {
     let mut sum: Vec<(String, Tensor)> = Vec::new();
     for f in files {
         net.load(Path::new(f))?;
-        let mut vars: Vec<(String, Tensor)> = net.var_store().variables().into_iter().collect();
-        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        let vars = copy_vars(net.var_store());
         if sum.is_empty() {
-            sum = vars.into_iter().map(|(n, t)| (n, t.detach().to_kind(Kind::Double))).collect();
+            sum = vars.into_iter().map(|(n, t)| (n, t.to_kind(Kind::Double))).collect();
         } else {
             for ((_, acc), (_, t)) in sum.iter_mut().zip(&vars) {
-                *acc = &*acc + t.detach().to_kind(Kind::Double);
+                *acc = &*acc + t.to_kind(Kind::Double);
             }
         }
     }
     let n = files.len() as f64;
-    let vars = net.var_store().variables();
-    tch::no_grad(|| {
-        for (name, acc) in &sum {
-            let mut dst = vars[name].shallow_clone();
-            dst.copy_(&(acc / n).to_kind(dst.kind()));
-        }
-    });
+    let mean: Vec<(String, Tensor)> = sum.into_iter().map(|(name, acc)| (name, (acc / n).to_kind(Kind::Float))).collect();
+    paste_vars(net.var_store(), &mean);
     // The expanded filters are cached per layer; the new coefficients need them rebuilt.
     net.convs().iter().for_each(|c| c.invalidate());
     net.save(out)?;

@@ -64,14 +64,14 @@ impl ResBlock {
 const FILTER_PROBES: &str = "filter_probes";
 
 /// Detached copies of a store's variables, sorted by name.
-pub(crate) fn copy_vars(vs: &nn::VarStore) -> Vec<(String, Tensor)> {
+pub fn copy_vars(vs: &nn::VarStore) -> Vec<(String, Tensor)> {
     let mut v: Vec<(String, Tensor)> = vs.variables().into_iter().map(|(n, t)| (n, t.detach().copy())).collect();
     v.sort_by(|a, b| a.0.cmp(&b.0));
     v
 }
 
 /// Copies `from` back into the store's variables of the same names.
-pub(crate) fn paste_vars(vs: &nn::VarStore, from: &[(String, Tensor)]) {
+pub fn paste_vars(vs: &nn::VarStore, from: &[(String, Tensor)]) {
     let vars = vs.variables();
     tch::no_grad(|| {
         for (n, t) in from {
